@@ -1,0 +1,64 @@
+# A parallel-jaw gripper driven by one Dynamixel XM430-W350 (Protocol 2.0,
+# U2D2 or any USB-TTL adapter), filmed by a USB camera.
+# Schema: palpate.policy.rig.RigConfig; actuator.dynamixel is
+# palpate.actuators.dynamixel.DynamixelConfig.
+# Units: mm, s, mA (this driver reports effort as motor current in mA,
+# positive squeezing), frames.  Amplitudes are squeeze depths below contact.
+#
+# The calibration below is an example (a quarter turn of the horn opens the
+# jaws by 80 mm).  Measure yours: read Present Position with the jaws closed
+# and fully open (`palpate find-port` finds the port, ID and baud rate).
+name: dynamixel_xm430
+clock: realtime
+
+actuator:
+  driver: dynamixel
+  dynamixel:
+    port: /dev/ttyUSB0
+    baud: 57600                 # factory setting; the SDK accepts only its fixed list
+    ids: [1]
+    protocol: 2.0
+    model: XM430-W350           # refuse any other model at connect
+    ticks_closed: 2048          # Present Position with the jaws touching
+    closed_mm: 0.0
+    ticks_open: 3072            # Present Position fully open
+    open_mm: 80.0
+    opening_window_mm: [5.0, 75.0]   # also written as Min/Max Position Limit (ticks 2112..3008)
+    current_limit_ma: 800.0     # written to Current Limit (2.69 mA/unit -> 297)
+    goal_current_ma: 700.0      # current-based position mode: squeeze force cap
+    operating_mode: 5           # current-based position
+    retries: 2                  # a lost reply is retried twice, then CommunicationError
+    reboot_timeout_s: 1.0
+
+limits:                         # palpate.actuators.limits.SafetyLimits: every limit explicit
+  min_opening_mm: 5.0
+  max_opening_mm: 75.0
+  max_amplitude_mm: 6.0
+  max_speed_mm_s: 60.0
+  max_effort: 650.0             # mA; below goal_current_ma so the guard trips before the servo saturates
+  effort_unit: mA
+  max_step_mm: 2.0
+  fault_margin_mm: 0.5
+
+camera:
+  source: opencv
+  opencv:
+    device: 0
+    fps: 60.0
+    size: [640, 480]
+
+probe:
+  contact:
+    close_speed_mm_s: 5.0
+    rate_hz: 100.0
+    effort_threshold: 25.0      # mA above the free-running current
+    stall_window_s: 0.2
+    stall_tolerance_mm: 0.1     # 0.078 mm per tick
+    settle_s: 0.3
+  window:
+    cycles: 4
+    period_frames: 15           # 4 Hz at 60 fps
+    settle_s: 0.2
+
+decision:
+  lift_effort: 300.0            # mA

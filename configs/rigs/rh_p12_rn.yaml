@@ -1,0 +1,65 @@
+# ROBOTIS RH-P12-RN(A) two-finger gripper (Protocol 2.0 over RS-485),
+# filmed by a USB camera.
+# Schema: palpate.policy.rig.RigConfig; actuator.dynamixel is
+# palpate.actuators.dynamixel.DynamixelConfig.  The driver reads the model
+# number and picks the control table of the new (35074) or the old (35073)
+# firmware by itself.
+# Units: mm, s, mA (effort = motor current, 1 mA/unit, positive squeezing).
+#
+# Calibration: Goal Position 0 is fully open, 1150 fully closed; the stroke
+# is taken as linear from 106 mm open to 0 mm closed (the linkage is not
+# exactly linear: check with calipers at a few positions).
+name: rh_p12_rn
+clock: realtime
+
+actuator:
+  driver: dynamixel
+  dynamixel:
+    port: /dev/ttyUSB0
+    baud: 57600
+    ids: [1]
+    protocol: 2.0
+    model: null                 # RH-P12-RN or RH-P12-RN (old firmware): either is fine
+    ticks_closed: 1150
+    closed_mm: 0.0
+    ticks_open: 0
+    open_mm: 106.0
+    opening_window_mm: [10.0, 100.0]  # also written as Min/Max Position Limit (ticks 66..1041)
+    current_limit_ma: 600.0
+    goal_current_ma: 400.0
+    operating_mode: 5
+    retries: 2
+    reboot_timeout_s: 2.0
+
+limits:
+  min_opening_mm: 10.0
+  max_opening_mm: 100.0
+  max_amplitude_mm: 8.0
+  max_speed_mm_s: 50.0
+  max_effort: 380.0             # mA, below goal_current_ma
+  effort_unit: mA
+  max_step_mm: 2.0
+  fault_margin_mm: 1.0
+
+camera:
+  source: opencv
+  opencv:
+    device: 0
+    fps: 60.0
+    size: [640, 480]
+
+probe:
+  contact:
+    close_speed_mm_s: 5.0
+    rate_hz: 100.0
+    effort_threshold: 20.0      # mA
+    stall_window_s: 0.2
+    stall_tolerance_mm: 0.2     # 0.092 mm per tick
+    settle_s: 0.3
+  window:
+    cycles: 4
+    period_frames: 15
+    settle_s: 0.2
+
+decision:
+  lift_effort: 250.0            # mA

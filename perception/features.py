@@ -1,0 +1,182 @@
+"""Feature vectors for classification from an analysis summary.
+
+The summary is the JSON-ready dict of
+:meth:`palpate.perception.pipeline.AnalysisResult.summary`; nested keys are
+flattened with dots (``normalized.par_a``) by :func:`flatten_summary`,
+which is also the column naming of batch tables, so a feature can be read
+from a summary or from a table row alike.
+
+Feature sets
+------------
+``paper`` (the paper's Sect. V-B choice): the four decomposed components
+each over the total flow, in the paper's per-frame form
+(``normalized.*``) and in the cycle-averaged form
+(``normalized_cycle_averaged.*``).  ``par_a`` of each form is nu (eq. 7),
+so nu enters in both forms.  All eight are ratios, immune to the magnitude
+of the deflection, the camera distance and the brightness.
+
+``extended`` (default): ``paper`` plus two cues that are also invariant to
+scale and brightness: ``log_roi_aspect``, the log of the region's extent
+along the axis a over its extent across it (the object's proportions), and
+``log10_snr``, the periodic flow's SNR (how well the surface texture
+carries the motion).  On the simulator the paper's eight ratios alone
+cannot separate a cup whose fill sweeps its bulge across the other cups'
+(C2) from those cups; the proportions and the texture cue can.
+
+``extended+magnitude`` adds the log10 of the absolute flow and of the
+periodic flow energy per unit gain: softness, which does depend on the
+stimulus and on the camera distance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from palpate.perception.errors import InputError
+
+__all__ = [
+    "COMPONENTS",
+    "FEATURE_SETS",
+    "DEFAULT_FEATURE_SET",
+    "NU_PER_FRAME",
+    "NU_CYCLE_AVERAGED",
+    "flatten_summary",
+    "feature_vector",
+    "feature_matrix",
+    "features_from_summary",
+    "classify_summary",
+]
+
+COMPONENTS = ("par_p", "perp_p", "par_a", "perp_a")
+#: feature names of nu in its two forms
+NU_PER_FRAME = "normalized.par_a"
+NU_CYCLE_AVERAGED = "normalized_cycle_averaged.par_a"
+
+_NORMALIZED = tuple(f"normalized.{c}" for c in COMPONENTS) + tuple(
+    f"normalized_cycle_averaged.{c}" for c in COMPONENTS
+)
+
+
+
+def _log10_of(key: str) -> Callable[[Mapping], float]:
+    def derive(flat: Mapping) -> float:
+        value = _feature(flat, key)
+        return math.log10(value) if math.isfinite(value) and value > 0 else math.nan
+
+    return derive
+
+
+def _roi_aspect(flat: Mapping) -> float:
+    """log(extent along a / extent across a) of the ROI rectangle."""
+    w, h = _feature(flat, "roi_xywh.2"), _feature(flat, "roi_xywh.3")
+    ax, ay = abs(_feature(flat, "axis_xy.0")), abs(_feature(flat, "axis_xy.1"))
+    norm = math.hypot(ax, ay)
+    if not (w > 0 and h > 0 and norm > 0):
+        return math.nan
+    ax, ay = ax / norm, ay / norm
+    return math.log((ax * w + ay * h) / (ay * w + ax * h))
+
+
+#: derived features: name -> function of the flattened summary
+_DERIVED: dict[str, Callable[[Mapping], float]] = {
+    "log_roi_aspect": _roi_aspect,
+    "log10_snr": _log10_of("snr"),
+    "log10_abs_flow_per_unit_gain": _log10_of("abs_flow_per_unit_gain_px_per_frame"),
+    "log10_energy_per_unit_gain2": _log10_of("energy_per_unit_gain2"),
+}
+
+_EXTENDED = _NORMALIZED + ("log_roi_aspect", "log10_snr")
+
+FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "paper": _NORMALIZED,
+    "extended": _EXTENDED,
+    "extended+magnitude": _EXTENDED + ("log10_abs_flow_per_unit_gain", "log10_energy_per_unit_gain2"),
+}
+#: the set ``palpate train`` uses unless told otherwise
+DEFAULT_FEATURE_SET = "extended"
+
+
+def flatten_summary(summary: Mapping, prefix: str = "") -> dict[str, object]:
+    """Nested dicts joined with dots, lists indexed: ``{"a": {"b": 1}, "p": [1, 2]}`` -> ``a.b, p.0, p.1``."""
+    flat: dict[str, object] = {}
+    for key, value in summary.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_summary(value, prefix=f"{name}."))
+        elif isinstance(value, (list, tuple)):
+            for i, item in enumerate(value):
+                flat[f"{name}.{i}"] = item
+        else:
+            flat[name] = value
+    return flat
+
+
+def _number(value: object, name: str) -> float:
+    if value is None or value == "":
+        return math.nan
+    if isinstance(value, bool):
+        raise InputError(f"feature {name} is a boolean, not a number")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"feature {name} is not a number: {value!r}") from None
+
+
+def _feature(flat: Mapping, name: str) -> float:
+    if name in _DERIVED:
+        return _DERIVED[name](flat)
+    if name not in flat:
+        raise InputError(f"the analysis has no value {name!r} (made by another palpate version?)")
+    return _number(flat[name], name)
+
+
+def feature_vector(flat: Mapping, names: Sequence[str]) -> np.ndarray:
+    """Values ``(len(names),)`` float64 of the named features of one flattened summary or table row.
+
+    Missing values (None, empty) give NaN; a name that is absent raises InputError.
+    """
+    return np.array([_feature(flat, n) for n in names], dtype=np.float64)
+
+
+def feature_matrix(rows: Sequence[Mapping], names: Sequence[str]) -> np.ndarray:
+    """Stack :func:`feature_vector` of many rows: shape ``(len(rows), len(names))``."""
+    if not rows:
+        return np.empty((0, len(names)))
+    return np.vstack([feature_vector(r, names) for r in rows])
+
+
+def features_from_summary(summary: Mapping, feature_set: str = DEFAULT_FEATURE_SET) -> tuple[tuple[str, ...], np.ndarray]:
+    """Feature names and values of one analysis summary."""
+    try:
+        names = FEATURE_SETS[feature_set]
+    except KeyError:
+        raise InputError(f"unknown feature set {feature_set!r} (known: {', '.join(FEATURE_SETS)})") from None
+    return names, feature_vector(flatten_summary(summary), names)
+
+
+def classify_summary(model, summary: Mapping):
+    """Classify one analysis summary with a :class:`~palpate.perception.classification.LinearModel`.
+
+    Uses the model's own feature names.
+
+    Returns
+    -------
+    Prediction
+        One sample.
+
+    Raises
+    ------
+    InputError
+        When the summary lacks a feature or a value is missing (e.g. the
+        flow was not periodic).
+    """
+    from palpate.perception.classification import predict
+
+    values = feature_vector(flatten_summary(summary), model.feature_names)
+    missing = [n for n, v in zip(model.feature_names, values) if not math.isfinite(v)]
+    if missing:
+        raise InputError(f"the analysis has no value for {', '.join(missing)} (not periodic?)")
+    return predict(model, values, model.feature_names)

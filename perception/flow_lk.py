@@ -1,0 +1,168 @@
+"""Pyramidal, iterative Lucas-Kanade flow with a Gaussian window (seed 000, Sect. V-A).
+
+For every pixel the flow ``(u, v)`` solves the Gaussian-weighted
+least-squares brightness-constancy system ``S [du, dv] = -b`` with the
+structure tensor ``S = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` and
+``b = G_sigma * [Ix It, Iy It]``, iterated with the second frame warped by
+the current flow, coarse to fine on an image pyramid.  The gradients are the
+mean of both frames' (the first and the warped second), which converges in
+fewer iterations than the first frame's alone.  Everything is
+vectorised with OpenCV primitives (``GaussianBlur``, ``Scharr``, ``remap``,
+``pyrDown``).
+
+Confidence is the smaller eigenvalue of ``S`` at full resolution, in
+(grey level / px)^2, set to exactly 0 below ``min_eigenvalue`` (flat
+regions whose flow is only the coarse levels' guess).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from palpate.perception.errors import InputError
+
+__all__ = ["lucas_kanade_pair", "structure_tensor_min_eigenvalue"]
+
+_SCHARR_SCALE = 1.0 / 32.0
+
+
+def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ix = cv2.Scharr(image, cv2.CV_32F, 1, 0, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+    iy = cv2.Scharr(image, cv2.CV_32F, 0, 1, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+    return ix, iy
+
+
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+
+
+def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return _blur(ix * ix, sigma), _blur(ix * iy, sigma), _blur(iy * iy, sigma)
+
+
+def _min_eigenvalue(sxx: np.ndarray, sxy: np.ndarray, syy: np.ndarray) -> np.ndarray:
+    half_trace = 0.5 * (sxx + syy)
+    return np.maximum(half_trace - np.sqrt((0.5 * (sxx - syy)) ** 2 + sxy * sxy), 0.0).astype(np.float32)
+
+
+def structure_tensor_min_eigenvalue(image: np.ndarray, sigma: float = 2.0) -> np.ndarray:
+    """Smaller eigenvalue of the Gaussian-weighted structure tensor, (grey/px)^2, shape (rows, cols) float32."""
+    ix, iy = _gradients(np.asarray(image, np.float32))
+    return _min_eigenvalue(*_tensor(ix, iy, sigma))
+
+
+def _level_count(shape: tuple[int, int], levels: int, min_side: int = 24) -> int:
+    count = 1
+    rows, cols = shape
+    while count < levels and min(rows, cols) // 2 >= min_side:
+        rows, cols = (rows + 1) // 2, (cols + 1) // 2
+        count += 1
+    return count
+
+
+def _resize_flow(flow: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    rows, cols = shape
+    scale_x = cols / flow.shape[1]
+    scale_y = rows / flow.shape[0]
+    interp = cv2.INTER_LINEAR if scale_x > 1 else cv2.INTER_AREA
+    out = cv2.resize(flow, (cols, rows), interpolation=interp)
+    out[..., 0] *= scale_x
+    out[..., 1] *= scale_y
+    return out
+
+
+def lucas_kanade_pair(
+    prev: np.ndarray,
+    nxt: np.ndarray,
+    init: np.ndarray | None = None,
+    *,
+    sigma: float = 4.0,
+    levels: int = 4,
+    iterations: int = 2,
+    min_eigenvalue: float = 1e-3,
+    regularization: float = 1e-3,
+    max_step: float = 1.0,
+    tolerance: float = 1e-3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lucas-Kanade flow from ``prev`` to ``nxt``.
+
+    Parameters
+    ----------
+    prev, nxt : ndarray, shape (rows, cols)
+        Grey frames (converted to float32).
+    init : ndarray, shape (rows, cols, 2), optional
+        Starting flow, px/frame (u = +x, v = +y).
+    sigma : float
+        Standard deviation of the Gaussian window, px (at every level).
+    levels : int
+        Pyramid levels (1 = no pyramid); fewer when the image is small.
+    iterations : int
+        Warping iterations per level.
+    min_eigenvalue : float
+        Pixels whose smaller structure-tensor eigenvalue is below this,
+        (grey/px)^2, get confidence 0.
+    regularization : float
+        Added to the tensor's diagonal (relative to its mean trace) so flat
+        pixels keep the coarser estimate instead of dividing by zero.
+    max_step : float
+        Largest update per iteration and level, px (per component); keeps
+        ill-conditioned pixels from diverging.
+    tolerance : float
+        Stop iterating a level when the mean update is below this, px.
+
+    Returns
+    -------
+    flow : ndarray, shape (rows, cols, 2), float32
+        px/frame, u = +x (right), v = +y (down).
+    confidence : ndarray, shape (rows, cols), float32
+        Smaller eigenvalue of the structure tensor, (grey/px)^2; 0 where flat.
+    """
+    i0 = np.ascontiguousarray(prev, dtype=np.float32)
+    i1 = np.ascontiguousarray(nxt, dtype=np.float32)
+    if i0.ndim != 2 or i0.shape != i1.shape:
+        raise InputError(f"lucas_kanade_pair: frames must be equal (rows, cols), got {i0.shape} and {i1.shape}")
+    if levels < 1 or iterations < 1 or sigma <= 0:
+        raise InputError("lucas_kanade_pair: levels and iterations must be >= 1, sigma > 0")
+    count = _level_count(i0.shape, levels)
+    pyramid = [(i0, i1)]
+    for _ in range(count - 1):
+        a, b = pyramid[-1]
+        pyramid.append((cv2.pyrDown(a), cv2.pyrDown(b)))
+    coarse_shape = pyramid[-1][0].shape
+    if init is None:
+        flow = np.zeros(coarse_shape + (2,), np.float32)
+    else:
+        init = np.asarray(init, np.float32)
+        if init.shape != i0.shape + (2,):
+            raise InputError(f"lucas_kanade_pair: init must be {i0.shape + (2,)}, got {init.shape}")
+        flow = _resize_flow(np.nan_to_num(init), coarse_shape)
+    sxx = sxy = syy = None
+    for level in range(count - 1, -1, -1):
+        a, b = pyramid[level]
+        if flow.shape[:2] != a.shape:
+            flow = _resize_flow(flow, a.shape)
+        ax, ay = _gradients(a)
+        rows, cols = a.shape
+        grid = np.dstack(np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32)))
+        for _ in range(iterations):
+            warped = cv2.remap(b, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            wx, wy = _gradients(warped)
+            ix = 0.5 * (ax + wx)
+            iy = 0.5 * (ay + wy)
+            sxx, sxy, syy = _tensor(ix, iy, sigma)
+            ridge = np.float32(regularization * float(np.mean(sxx + syy)) + 1e-12)
+            sxx_r, syy_r = sxx + ridge, syy + ridge
+            inv_det = 1.0 / (sxx_r * syy_r - sxy * sxy)
+            it = warped - a
+            bx = _blur(ix * it, sigma)
+            by = _blur(iy * it, sigma)
+            du = np.clip((sxy * by - syy_r * bx) * inv_det, -max_step, max_step)
+            dv = np.clip((sxy * bx - sxx_r * by) * inv_det, -max_step, max_step)
+            flow[..., 0] += du
+            flow[..., 1] += dv
+            if float(np.mean(np.abs(du)) + np.mean(np.abs(dv))) < tolerance:
+                break
+    confidence = _min_eigenvalue(sxx, sxy, syy)
+    confidence[confidence < min_eigenvalue] = 0.0
+    return flow, confidence

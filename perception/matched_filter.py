@@ -1,0 +1,269 @@
+"""The motion-amplifying, noise-rejecting filter matched to the stimulus (seed 000, eq. 4).
+
+    H = H_low + G * H_n * (1 - H_high - H_low)
+
+applied on the 3-D real DFT of a video ``(n, rows, cols)``.  Frequencies are
+in cycles/frame (temporal, ``w_n``) and cycles/px (spatial, ``w_u``,
+``w_v``); ``w_r = sqrt(w_u**2 + w_v**2)``.
+
+- ``H_n(w_n)`` passes the stimulus harmonics ``|w_n| = k/T``, ``k >= 1`` up
+  to the Nyquist rate 0.5, each with half-width ``bw_harmonic``.
+- ``H_low`` passes content slower than ``v_min`` px/frame, the region
+  ``|w_n| <= v_min * w_r`` (a wide cone around the plane ``w_n = 0``).
+- ``H_high`` passes content faster than ``v_max`` px/frame,
+  ``|w_n| >= v_max * w_r`` (a narrow cone around the ``w_n`` axis); ``None``
+  turns it off.
+
+Every edge rolls off outside its passband: the response is 1 inside and
+falls to 1/2 at a distance ``bw`` (in cycles/frame along ``w_n``) outside,
+with a Gaussian ``exp(-ln2 (d/bw)^2)`` or a Butterworth
+``1 / (1 + (d/bw)^(2 order))`` shape.  The harmonic peaks use the same
+shape with ``d = | |w_n| - k/T |``.  ``1 - H_high - H_low`` is clipped to
+[0, 1].
+
+The filter is built one temporal-frequency slice at a time on the rfft grid,
+so it never holds more than one ``(rows, cols//2 + 1)`` plane of H.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.fft
+
+from palpate.perception.errors import InputError
+
+__all__ = [
+    "FilterSettings",
+    "FilterPreset",
+    "rolloff",
+    "harmonic_response",
+    "filter_plane",
+    "filter_response",
+    "matched_filter",
+]
+
+log = logging.getLogger(__name__)
+
+_LN2 = math.log(2.0)
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """Settings of the matched filter (Table I of seed 000 is ``configs/filters/cups.yaml``).
+
+    Attributes
+    ----------
+    v_min_px_per_frame : float
+        Slowest motion that is amplified; slower content passes unamplified (H_low).
+    v_max_px_per_frame : float or None
+        Fastest motion kept; faster content is rejected (H_high).  None: no limit.
+    bw_harmonic : float
+        Half-width of each harmonic passband of H_n, cycles/frame.
+    bw_rolloff : float
+        Roll-off width of the H_low and H_high cones, cycles/frame.
+    gain : float
+        Motion gain G.
+    shape : {"gaussian", "butterworth"}
+        Roll-off shape.
+    butterworth_order : int
+        Order of the Butterworth roll-off.
+    max_harmonic : int or None
+        Highest harmonic k passed by H_n; None: all below Nyquist.
+    """
+
+    v_min_px_per_frame: float = field(default=1.0 / 30.0, metadata={"ge": 0.0, "le": 100.0})
+    v_max_px_per_frame: float | None = field(default=None, metadata={"gt": 0.0, "le": 1000.0})
+    bw_harmonic: float = field(default=0.25 / 243.0, metadata={"gt": 0.0, "le": 0.25})
+    bw_rolloff: float = field(default=2.0 / 243.0, metadata={"gt": 0.0, "le": 0.5})
+    gain: float = field(default=1.0, metadata={"ge": 0.0, "le": 1000.0})
+    shape: str = field(default="gaussian", metadata={"choices": ("gaussian", "butterworth")})
+    butterworth_order: int = field(default=4, metadata={"ge": 1, "le": 16})
+    max_harmonic: int | None = field(default=None, metadata={"ge": 1, "le": 1000})
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("gaussian", "butterworth"):
+            raise ValueError(f"shape must be gaussian or butterworth, got {self.shape!r}")
+        if self.v_max_px_per_frame is not None and self.v_max_px_per_frame <= self.v_min_px_per_frame:
+            raise ValueError(
+                f"v_max_px_per_frame ({self.v_max_px_per_frame}) must exceed v_min_px_per_frame ({self.v_min_px_per_frame})"
+            )
+
+
+@dataclass(frozen=True)
+class FilterPreset:
+    """A filter preset file (``configs/filters/*.yaml``): the filter and the clip it was made for.
+
+    Attributes
+    ----------
+    n_frames : int or None
+        Clip length the preset was tuned for (Table I: 243).
+    period_frames : float or None
+        Stimulus period in frames (Table I: 243/16).
+    filter : FilterSettings
+    """
+
+    n_frames: int | None = field(default=None, metadata={"ge": 2})
+    period_frames: float | None = field(default=None, metadata={"ge": 2.0})
+    filter: FilterSettings = field(default_factory=FilterSettings)
+
+
+def rolloff(distance: np.ndarray | float, bw: float, shape: str = "gaussian", order: int = 4) -> np.ndarray:
+    """Response at ``distance`` outside a passband edge: 1 inside (d <= 0), 1/2 at d = bw.
+
+    Parameters
+    ----------
+    distance : array_like
+        Distance outside the passband, cycles/frame (negative or 0: inside).
+    bw : float
+        Roll-off width, cycles/frame.
+    shape : {"gaussian", "butterworth"}
+    order : int
+        Butterworth order.
+
+    Returns
+    -------
+    ndarray, float32, same shape as ``distance``
+    """
+    d = np.maximum(np.asarray(distance, dtype=np.float32), 0.0) / np.float32(bw)
+    if shape == "gaussian":
+        return np.exp(np.float32(-_LN2) * d * d)
+    if shape == "butterworth":
+        return 1.0 / (1.0 + d ** np.float32(2 * order))
+    raise InputError(f"unknown roll-off shape {shape!r} (gaussian or butterworth)")
+
+
+def _check_period(period_frames: float) -> float:
+    period = float(period_frames)
+    if not math.isfinite(period) or period < 2.0:
+        raise InputError(f"period must be a finite number of frames >= 2, got {period_frames}")
+    return period
+
+
+def harmonic_response(freq: np.ndarray, period_frames: float, settings: FilterSettings) -> np.ndarray:
+    """H_n at temporal frequencies ``freq`` (cycles/frame): peaks of 1 at ``+-k/T``.
+
+    Returns
+    -------
+    ndarray, float32, same shape as ``freq``
+    """
+    period = _check_period(period_frames)
+    f = np.abs(np.asarray(freq, dtype=np.float64))
+    k_max = int(math.floor(0.5 * period + 1e-9))
+    if settings.max_harmonic is not None:
+        k_max = min(k_max, settings.max_harmonic)
+    k = np.arange(1, k_max + 1, dtype=np.float64) / period
+    nearest = np.min(np.abs(f[..., None] - k), axis=-1) if k.size else np.full(f.shape, np.inf)
+    return rolloff(nearest, settings.bw_harmonic, settings.shape, settings.butterworth_order)
+
+
+def filter_plane(
+    freq_n: float, h_n: float, freq_r: np.ndarray, settings: FilterSettings, out: np.ndarray | None = None
+) -> np.ndarray:
+    """H on one temporal-frequency plane.
+
+    Parameters
+    ----------
+    freq_n : float
+        Temporal frequency of the plane, cycles/frame.
+    h_n : float
+        H_n at ``freq_n`` (from :func:`harmonic_response`).
+    freq_r : ndarray, shape (rows, cols_r), float32
+        Radial spatial frequency, cycles/px.
+    settings : FilterSettings
+    out : ndarray, optional
+        float32 buffer of the same shape to write into.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols_r), float32
+    """
+    w = np.float32(abs(freq_n))
+    shape, order, bw = settings.shape, settings.butterworth_order, settings.bw_rolloff
+    h_low = rolloff(w - np.float32(settings.v_min_px_per_frame) * freq_r, bw, shape, order)
+    gain_n = settings.gain * h_n
+    if gain_n == 0.0:
+        if out is not None:
+            out[...] = h_low
+            return out
+        return h_low
+    band = 1.0 - h_low
+    if settings.v_max_px_per_frame is not None:
+        band -= rolloff(np.float32(settings.v_max_px_per_frame) * freq_r - w, bw, shape, order)
+    np.clip(band, 0.0, 1.0, out=band)
+    band *= np.float32(gain_n)
+    band += h_low
+    if out is not None:
+        out[...] = band
+        return out
+    return band
+
+
+def _frequency_grid(shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    n, rows, cols = shape
+    freq_n = scipy.fft.fftfreq(n)
+    fu = scipy.fft.rfftfreq(cols).astype(np.float32)
+    fv = scipy.fft.fftfreq(rows).astype(np.float32)
+    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
+    return freq_n, freq_r
+
+
+def filter_response(shape: tuple[int, int, int], period_frames: float, settings: FilterSettings) -> np.ndarray:
+    """The whole H on the rfft grid of a video of ``shape`` (for plots and tests; small shapes).
+
+    Returns
+    -------
+    ndarray, shape (n, rows, cols//2 + 1), float32
+        Axis 0 in ``scipy.fft.fftfreq(n)`` order, axis 1 ``fftfreq(rows)``,
+        axis 2 ``rfftfreq(cols)``.
+    """
+    freq_n, freq_r = _frequency_grid(shape)
+    h_n = harmonic_response(freq_n, period_frames, settings)
+    return np.stack([filter_plane(f, float(h), freq_r, settings) for f, h in zip(freq_n, h_n)])
+
+
+def matched_filter(
+    video: np.ndarray, period_frames: float, settings: FilterSettings, *, gain: float | None = None
+) -> np.ndarray:
+    """Filter a video with H (eq. 4): keep slow content, amplify periodic motion by G, reject the rest.
+
+    Parameters
+    ----------
+    video : ndarray, shape (n, rows, cols)
+        Grey levels; float32 is kept, anything else is converted to float32.
+    period_frames : float
+        Stimulus period T in frames (any value >= 2, need not be an integer).
+    settings : FilterSettings
+    gain : float, optional
+        Overrides ``settings.gain``.
+
+    Returns
+    -------
+    ndarray, shape (n, rows, cols), float32
+        The filtered video (a new array; the input is not modified).
+    """
+    x = np.asarray(video)
+    if x.ndim != 3 or min(x.shape) < 1:
+        raise InputError(f"matched_filter: video must be (n, rows, cols), got shape {x.shape}")
+    if x.shape[0] < 2:
+        raise InputError(f"matched_filter: need at least 2 frames, got {x.shape[0]}")
+    if gain is not None:
+        settings = _with_gain(settings, gain)
+    period = _check_period(period_frames)
+    spectrum = scipy.fft.rfftn(x.astype(np.float32, copy=False), axes=(0, 1, 2), workers=-1)
+    freq_n, freq_r = _frequency_grid(x.shape)
+    h_n = harmonic_response(freq_n, period, settings)
+    plane = np.empty(freq_r.shape, np.float32)
+    for i, (f, h) in enumerate(zip(freq_n, h_n)):
+        spectrum[i] *= filter_plane(f, float(h), freq_r, settings, out=plane)
+    log.debug("matched filter: %s frames, T=%.3f, G=%.3g", x.shape[0], period, settings.gain)
+    return scipy.fft.irfftn(spectrum, s=x.shape, axes=(0, 1, 2), workers=-1, overwrite_x=True)
+
+
+def _with_gain(settings: FilterSettings, gain: float) -> FilterSettings:
+    if not math.isfinite(gain) or gain < 0:
+        raise InputError(f"gain must be a finite number >= 0, got {gain}")
+    return replace(settings, gain=float(gain))

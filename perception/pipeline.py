@@ -1,0 +1,430 @@
+"""One video in, the paper's statistics out: ``analyze_video``.
+
+Steps (seed 000, Sects. IV-V): optional trimming to whole cycles, optional
+temporal taper and CLAHE, the matched filter with gain G, dense flow,
+projection of the flow on the stimulus harmonics, the ROI (automatic: where
+the flow is periodic), p and a (automatic: least-squares convergence point
+and principal axis of the periodic flow), the four decomposed fields, their
+per-frame and cycle-averaged statistics, nu, E and SNR.
+
+E and SNR (DESIGN.md definitions) are reported twice: ``energy``/``snr`` of
+the flow of the filtered video (what grows with G, for the loop's
+threshold) and ``detection_energy``/``detection_snr`` of the flow of the
+unfiltered video at reduced resolution.  The filter suppresses every
+non-harmonic frequency, so the filtered flow's SNR is high even for pure
+noise; the automatic ROI and the ``periodic`` flag therefore use the
+detection values (periodic: detection SNR above ``min_snr`` and above
+``min_snr_over_floor`` times its white-noise floor, and E / G^2 above
+``min_energy_per_gain2``).
+
+Which nu a decision uses: :attr:`AnalysisResult.nu` is the cycle-averaged
+form (robust to noise); the paper's per-frame form is reported beside it as
+``nu_per_frame``.  When the flow is not periodic at the given period (E or
+SNR below the thresholds) ``periodic`` is False and nu is None: no ratio is
+invented from noise.
+
+Video ``(n, rows, cols)``; flow ``(n-1, rows, cols, 2)`` px/frame, u = +x,
+v = +y; points ``(x, y)`` px; ROI ``(x, y, w, h)`` px; periods in frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from palpate.perception import geometry
+from palpate.perception.decomposition import unit_fields
+from palpate.perception.errors import InputError
+from palpate.perception.flow import FLOW_BACKENDS, FlowField, estimate_flow
+from palpate.perception.matched_filter import FilterSettings, matched_filter
+from palpate.perception.preprocess import clahe, temporal_taper, whole_cycle_length
+from palpate.perception.statistics import (
+    FrameStatistics,
+    HarmonicFit,
+    cycle_averaged_statistics,
+    fit_harmonics,
+    frame_statistics,
+    normalized_statistics,
+    periodic_energy,
+)
+
+__all__ = ["AnalysisSettings", "AnalysisResult", "analyze_video", "validate_clip"]
+
+log = logging.getLogger(__name__)
+
+MIN_PERIODS = 3
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """Everything ``analyze_video`` needs besides the video and its period.
+
+    Attributes
+    ----------
+    filter : FilterSettings
+        The matched filter (gain G included; ``analyze_video(gain=...)`` overrides it).
+    apply_filter : bool
+        False analyses the raw video (for comparisons).
+    flow : str
+        Flow backend name (see :data:`palpate.perception.flow.FLOW_BACKENDS`).
+    flow_params : dict
+        Keyword arguments of the backend.
+    informed_init : bool
+        Start each pair's flow from the previous pair's (off by default: an
+        error in a flat region would then be carried from frame to frame).
+    clahe : bool
+        Adaptive equalisation before filtering.
+    clahe_clip_limit : float
+        OpenCV CLAHE clip limit.
+    clahe_tiles : int
+        CLAHE tiles per side.
+    trim_to_cycles : bool
+        Use only the longest prefix holding a whole number of cycles.
+    taper_fraction : float
+        Tukey taper of the temporal variation (0 = none).
+    min_confidence : float
+        Pixels whose mean flow confidence is below this are left out, backend units.
+    n_harmonics : int or None
+        Harmonics K of the statistics (E, SNR, cycle-averaged form);
+        None: all below Nyquist.  Default 3: the stimulus is a sinusoid and
+        every extra harmonic adds noise (and picks up codec artefacts).
+    detection_scale : float
+        Resolution (relative) of the unfiltered flow used for detection.
+    min_snr : float
+        The flow is periodic only when the detection SNR reaches this and
+    min_snr_over_floor : float
+        this many times its white-noise floor (``2K / (n - 1 - 2K)``)...
+    min_energy_per_gain2 : float
+        ...and E / G^2 reaches this, px^2/frame^2.
+    roi_min_snr : float
+        Automatic ROI: per-pixel harmonic energy over its noise share.
+    roi_min_fraction : float
+        Automatic ROI: share of the 99th percentile of harmonic energy.
+    """
+
+    filter: FilterSettings = field(default_factory=FilterSettings)
+    apply_filter: bool = True
+    flow: str = field(default="lk", metadata={"choices": tuple(FLOW_BACKENDS)})
+    flow_params: dict[str, Any] = field(default_factory=dict)
+    informed_init: bool = False
+    clahe: bool = False
+    clahe_clip_limit: float = field(default=2.0, metadata={"gt": 0.0, "le": 100.0})
+    clahe_tiles: int = field(default=8, metadata={"ge": 1, "le": 64})
+    trim_to_cycles: bool = True
+    taper_fraction: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0})
+    min_confidence: float = field(default=1e-3, metadata={"ge": 0.0})
+    n_harmonics: int | None = field(default=3, metadata={"ge": 1, "le": 1000})
+    detection_scale: float = field(default=0.5, metadata={"gt": 0.0, "le": 1.0})
+    min_snr: float = field(default=0.05, metadata={"ge": 0.0})
+    min_snr_over_floor: float = field(default=3.0, metadata={"ge": 0.0})
+    min_energy_per_gain2: float = field(default=1e-6, metadata={"ge": 0.0})
+    roi_min_snr: float = field(default=4.0, metadata={"gt": 0.0})
+    roi_min_fraction: float = field(default=0.05, metadata={"ge": 0.0, "lt": 1.0})
+
+    def __post_init__(self) -> None:
+        if self.flow not in FLOW_BACKENDS:
+            raise ValueError(f"flow must be one of {', '.join(FLOW_BACKENDS)}, got {self.flow!r}")
+
+
+@dataclass
+class AnalysisResult:
+    """What ``analyze_video`` found (arrays kept for figures).
+
+    Scalars: ``nu`` (cycle-averaged; None when not periodic),
+    ``nu_per_frame`` (paper's form), ``normalized`` / ``normalized_cycle``
+    (the four components over the total, per-frame and cycle-averaged),
+    ``abs_flow`` (mean ``|V|`` over ROI and frames, px/frame, amplified) and
+    ``abs_flow_per_gain`` (divided by G), ``energy`` (E, px^2/frame^2) and
+    ``energy_per_gain2``, ``snr``, ``center_xy``, ``axis_xy``, ``roi``,
+    ``period_frames``, ``gain``, ``frames_used``, ``periodic``, ``note``.
+    """
+
+    periodic: bool
+    nu: float | None
+    nu_per_frame: float
+    normalized: dict[str, float]
+    normalized_cycle: dict[str, float]
+    abs_flow: float
+    abs_flow_per_gain: float
+    energy: float
+    energy_per_gain2: float
+    snr: float
+    detection_energy: float
+    detection_snr: float
+    snr_noise_floor: float
+    center_xy: np.ndarray
+    axis_xy: np.ndarray
+    roi: tuple[int, int, int, int]
+    period_frames: float
+    gain: float
+    frames_used: int
+    flow_method: str
+    note: str
+    mask: np.ndarray
+    frame_stats: FrameStatistics
+    video: np.ndarray = field(repr=False)
+    prepared: np.ndarray = field(repr=False)
+    filtered: np.ndarray = field(repr=False)
+    flow: FlowField = field(repr=False)
+    harmonics: HarmonicFit = field(repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready scalars (no arrays)."""
+
+        def num(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "periodic": bool(self.periodic),
+            "nu": num(self.nu),
+            "nu_per_frame": num(self.nu_per_frame),
+            "normalized": {k: num(v) for k, v in self.normalized.items()},
+            "normalized_cycle_averaged": {k: num(v) for k, v in self.normalized_cycle.items()},
+            "abs_flow_px_per_frame": num(self.abs_flow),
+            "abs_flow_per_unit_gain_px_per_frame": num(self.abs_flow_per_gain),
+            "energy_px2_per_frame2": num(self.energy),
+            "energy_per_unit_gain2": num(self.energy_per_gain2),
+            "snr": num(self.snr),
+            "detection_energy_px2_per_frame2": num(self.detection_energy),
+            "detection_snr": num(self.detection_snr),
+            "snr_noise_floor": num(self.snr_noise_floor),
+            "center_xy": [float(v) for v in self.center_xy],
+            "axis_xy": [float(v) for v in self.axis_xy],
+            "roi_xywh": [int(v) for v in self.roi],
+            "period_frames": float(self.period_frames),
+            "gain": float(self.gain),
+            "frames_used": int(self.frames_used),
+            "flow_method": self.flow_method,
+            "nu_form": "cycle-averaged (harmonic projection first); nu_per_frame is the paper's eq. 7",
+            "note": self.note,
+        }
+
+
+def validate_clip(video: np.ndarray, period_frames: float) -> np.ndarray:
+    """Check a clip and its period; return it as float32 ``(n, rows, cols)``.
+
+    Raises
+    ------
+    InputError
+        Empty or non-3-D video, non-finite values, a period under 2 frames or
+        beyond half the clip, fewer than three periods of frames.
+    """
+    x = np.asarray(video)
+    if x.size == 0:
+        raise InputError("the video is empty (no frames)")
+    if x.ndim != 3:
+        raise InputError(f"the video must be (n, rows, cols) grey frames, got shape {x.shape}")
+    n, rows, cols = x.shape
+    if rows < 8 or cols < 8:
+        raise InputError(f"frames of {cols}x{rows} px are too small (need at least 8x8)")
+    period = float(period_frames)
+    if not math.isfinite(period) or period < 2.0:
+        raise InputError(f"period {period_frames} frames is under 2 frames (the Nyquist limit)")
+    if period > n / 2.0:
+        raise InputError(f"period {period:.3f} frames is beyond half the clip ({n} frames)")
+    if n < MIN_PERIODS * period:
+        raise InputError(
+            f"{n} frames hold {n / period:.2f} periods of {period:.3f} frames; at least {MIN_PERIODS} are needed"
+        )
+    x = x.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(x)):
+        raise InputError("the video holds NaN or infinite grey levels")
+    return x
+
+
+def analyze_video(
+    video: np.ndarray,
+    period_frames: float,
+    settings: AnalysisSettings,
+    *,
+    gain: float | None = None,
+    center_xy: np.ndarray | None = None,
+    axis_xy: np.ndarray | None = None,
+    roi: tuple[int, int, int, int] | None = None,
+) -> AnalysisResult:
+    """Analyse a video of an object squeezed with period ``period_frames``.
+
+    Parameters
+    ----------
+    video : ndarray, shape (n, rows, cols)
+        Grey levels (float32 or float64; converted to float32).
+    period_frames : float
+        Stimulus period T in frames (non-integer allowed).
+    settings : AnalysisSettings
+    gain : float, optional
+        Motion gain G (overrides ``settings.filter.gain``).
+    center_xy, axis_xy : array_like, shape (2,), optional
+        p (px) and a; automatic when None.
+    roi : (x, y, w, h), optional
+        Region in px; automatic when None.
+
+    Returns
+    -------
+    AnalysisResult
+    """
+    clip = validate_clip(video, period_frames)
+    period = float(period_frames)
+    g = settings.filter.gain if gain is None else float(gain)
+    if not math.isfinite(g) or g <= 0:
+        raise InputError(f"gain must be a finite number > 0, got {gain}")
+    if settings.trim_to_cycles:
+        clip = clip[: whole_cycle_length(clip.shape[0], period)]
+    prepared = clip
+    if settings.clahe:
+        prepared = clahe(prepared, clip_limit=settings.clahe_clip_limit, tile_grid=settings.clahe_tiles)
+    if settings.taper_fraction > 0:
+        prepared = temporal_taper(prepared, settings.taper_fraction)
+    filtered = matched_filter(prepared, period, settings.filter, gain=g) if settings.apply_filter else prepared
+    flow_params = dict(settings.flow_params)
+    if settings.flow in ("dis", "farneback"):
+        sample = filtered.reshape(-1)[:: max(1, filtered.size // 1_000_000)]
+        low, high = np.percentile(sample, [0.1, 99.9])
+        flow_params.setdefault("low", float(low))
+        flow_params.setdefault("high", float(high))
+    flow = estimate_flow(filtered, settings.flow, informed_init=settings.informed_init, **flow_params)
+    fit = fit_harmonics(flow.flow, period, settings.n_harmonics)
+    shape = clip.shape[1:]
+    confident = flow.confidence.mean(axis=0) >= settings.min_confidence
+    notes = []
+    detection = _detect(prepared, period, settings) if settings.apply_filter else _energy_maps(fit)
+
+    if roi is None:
+        region = geometry.periodic_region(
+            detection.harmonic,
+            detection.residual,
+            dof_ratio=detection.dof_ratio,
+            min_snr=settings.roi_min_snr,
+            min_fraction=settings.roi_min_fraction,
+        )
+        region &= confident
+        if region.sum() < 16:
+            notes.append("no periodic region found: ROI is the whole frame")
+            roi = (0, 0, shape[1], shape[0])
+            mask = confident.copy()
+        else:
+            roi = geometry.mask_bounding_box(region)
+            mask = region
+    else:
+        mask = geometry.roi_mask(shape, roi) & confident
+    if not np.any(mask):
+        raise InputError(f"no pixel of the ROI {roi} has flow confidence >= {settings.min_confidence}")
+
+    energy, snr = periodic_energy(fit, mask)
+    detection_energy = float(detection.harmonic[mask].mean())
+    detection_noise = float(detection.residual[mask].mean())
+    detection_snr = detection_energy / detection_noise if detection_noise > 0 else math.inf
+    periodic = (
+        detection_snr >= max(settings.min_snr, settings.min_snr_over_floor * detection.dof_ratio)
+        and energy / g**2 >= settings.min_energy_per_gain2
+    )
+    amplitude = fit.amplitude(1)
+    if center_xy is None:
+        try:
+            center = geometry.estimate_center(amplitude, mask) if periodic else _roi_center(roi)
+        except InputError as exc:
+            notes.append(f"p not estimated ({exc}); ROI centre used")
+            center = _roi_center(roi)
+    else:
+        center = np.asarray(center_xy, np.float64).reshape(2)
+    if axis_xy is None:
+        try:
+            axis = geometry.principal_axis(amplitude, mask) if periodic else np.array([0.0, 1.0])
+        except InputError as exc:
+            notes.append(f"a not estimated ({exc}); vertical axis used")
+            axis = np.array([0.0, 1.0])
+    else:
+        axis = np.asarray(axis_xy, np.float64).reshape(2)
+        axis = axis / max(float(np.hypot(*axis)), 1e-300)
+    fields = unit_fields(shape, center, axis)
+    frames = frame_statistics(flow.flow, fields, mask)
+    normalized = normalized_statistics(frames)
+    normalized_cycle = cycle_averaged_statistics(fit, fields, mask)
+    abs_flow = float(frames.total_abs.mean())
+    if not periodic:
+        notes.append(
+            f"no periodic motion at T={period:.3f} frames (E/G^2={energy / g**2:.3g} px^2/frame^2, "
+            f"detection SNR={detection_snr:.3g}, noise floor {detection.dof_ratio:.3g}): nu not reported"
+        )
+        log.warning(notes[-1])
+    return AnalysisResult(
+        periodic=periodic,
+        nu=normalized_cycle["par_a"] if periodic else None,
+        nu_per_frame=normalized["par_a"],
+        normalized=normalized,
+        normalized_cycle=normalized_cycle,
+        abs_flow=abs_flow,
+        abs_flow_per_gain=abs_flow / g,
+        energy=energy,
+        energy_per_gain2=energy / g**2,
+        snr=snr,
+        detection_energy=detection_energy,
+        detection_snr=detection_snr,
+        snr_noise_floor=detection.dof_ratio,
+        center_xy=center,
+        axis_xy=axis,
+        roi=tuple(int(v) for v in roi),
+        period_frames=period,
+        gain=g,
+        frames_used=int(clip.shape[0]),
+        flow_method=settings.flow,
+        note="; ".join(notes),
+        mask=mask,
+        frame_stats=frames,
+        video=clip,
+        prepared=prepared,
+        filtered=filtered,
+        flow=flow,
+        harmonics=fit,
+    )
+
+
+@dataclass
+class _EnergyMaps:
+    """Per-pixel harmonic and residual flow energy (px^2/frame^2, (rows, cols)) and the noise share."""
+
+    harmonic: np.ndarray
+    residual: np.ndarray
+    dof_ratio: float
+
+
+def _energy_maps(fit: HarmonicFit) -> _EnergyMaps:
+    return _EnergyMaps(fit.harmonic_energy().sum(axis=-1), fit.residual_energy.sum(axis=-1), fit.dof_ratio)
+
+
+def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _EnergyMaps:
+    """Energy maps of the flow of the *unfiltered* video, at ``detection_scale``, resized to full frames.
+
+    The matched filter removes the non-harmonic frequencies a SNR compares
+    against, so flow of the filtered video looks periodic even for pure
+    noise; detection (ROI, ``periodic``) uses the unfiltered flow instead.
+    """
+    n, rows, cols = prepared.shape
+    scale = settings.detection_scale
+    small = prepared
+    if scale < 1.0:
+        size = (max(8, round(cols * scale)), max(8, round(rows * scale)))
+        small = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in prepared])
+    params = dict(settings.flow_params)
+    if settings.flow in ("dis", "farneback"):
+        low, high = np.percentile(small.reshape(-1)[:: max(1, small.size // 1_000_000)], [0.1, 99.9])
+        params.setdefault("low", float(low))
+        params.setdefault("high", float(high))
+    flow = estimate_flow(small, settings.flow, **params)
+    maps = _energy_maps(fit_harmonics(flow.flow, period, settings.n_harmonics))
+    if scale < 1.0:
+        # flow scales with the image: energies by (1/scale)^2 in px^2/frame^2 of the full frame
+        factor = (cols / small.shape[2]) * (rows / small.shape[1])
+        maps.harmonic = cv2.resize(maps.harmonic.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
+        maps.residual = cv2.resize(maps.residual.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
+    return maps
+
+
+def _roi_center(roi: tuple[int, int, int, int]) -> np.ndarray:
+    x, y, w, h = roi
+    return np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
+

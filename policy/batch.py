@@ -1,0 +1,400 @@
+"""Analyse every trial of a dataset into one table of statistics with labels.
+
+:func:`run_batch` finds the trials (:func:`palpate.policy.dataset.discover_trials`),
+analyses each with :func:`palpate.perception.pipeline.analyze_video` and
+writes one CSV row per trial: the labels (:data:`LABEL_COLUMNS`), then the
+flattened analysis summary (:func:`palpate.perception.features.flatten_summary`;
+a summary key equal to a label column, such as ``period_frames``, becomes
+``analysis.period_frames``).
+
+Resumable: every trial's result is a small JSON file in the *parts* folder
+(``<table>.parts/`` by default) written atomically as soon as the trial is
+done.  A trial whose part exists and whose inputs (labels, video size and
+time, analysis settings, palpate version) are unchanged is skipped unless
+``force``; the table is rebuilt from the parts at the end, so an interrupted
+or failed batch loses nothing already computed.  A trial the analysis
+rejects (not periodic, too short, ...) is kept in the table with its error
+message and no statistics.
+
+Where the work runs: worker processes on this machine by default
+(:class:`concurrent.futures.ProcessPoolExecutor`), or a Dask distributed
+cluster given by its scheduler address (the workers must see the dataset
+at the same path).  Results are written by this process in either case, so
+the table does not depend on where the trials ran.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import hashlib
+import io
+import json
+import logging
+import math
+import multiprocessing
+import os
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from palpate.policy.config import to_plain
+from palpate.policy.dataset import Trial, discover_trials
+
+__all__ = [
+    "LABEL_COLUMNS",
+    "BatchSummary",
+    "SchedulerUnreachable",
+    "TrialJob",
+    "analyze_trial",
+    "run_batch",
+    "read_table",
+    "default_parts_dir",
+]
+
+log = logging.getLogger(__name__)
+
+#: columns every table starts with (the labels of a trial)
+LABEL_COLUMNS = (
+    "trial_id",
+    "object",
+    "trial",
+    "fill_index",
+    "fill_ml",
+    "period_frames",
+    "fps",
+    "source",
+    "amplitude_mm",
+    "pose_x_px",
+    "pose_y_px",
+    "pose_tilt_deg",
+    "pose_scale",
+    "lighting_level",
+    "lighting_gradient",
+    "lighting_gradient_deg",
+    "lighting_flicker",
+    "error",
+)
+#: label columns a table must have for training
+REQUIRED_COLUMNS = ("trial_id", "object", "trial", "fill_index", "error")
+_PART_VERSION = 1
+
+
+class SchedulerUnreachable(ConnectionError):
+    """The Dask scheduler could not be reached (exit code 2 on the command line)."""
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    """What a worker needs to analyse one trial (picklable)."""
+
+    trial_id: str
+    video: str
+    period_frames: float
+    settings: object
+    center_xy: tuple[float, float] | None = None
+    axis_xy: tuple[float, float] | None = None
+    roi: tuple[int, int, int, int] | None = None
+
+
+@dataclass(frozen=True)
+class BatchSummary:
+    """Outcome of a batch.
+
+    Attributes
+    ----------
+    table : Path
+    total, computed, skipped, failed : int
+        Trials in the dataset; analysed now; reused from parts; rejected
+        by the analysis (kept with their error).
+    """
+
+    table: Path
+    total: int
+    computed: int
+    skipped: int
+    failed: int
+
+
+def analyze_trial(job: TrialJob) -> dict:
+    """Analyse one trial; runs in a worker.
+
+    Returns
+    -------
+    dict
+        ``{"summary": dict | None, "error": str | None}``: the analysis
+        summary, or the message of the input error that stopped it.
+    """
+    from palpate.perception.pipeline import analyze_video
+    from palpate.sensing.errors import SourceError
+    from palpate.sensing.video_file import read_video
+
+    try:
+        video, _ = read_video(job.video)
+        result = analyze_video(video, job.period_frames, job.settings, center_xy=job.center_xy,
+                               axis_xy=job.axis_xy, roi=job.roi)
+    except (ValueError, SourceError) as exc:
+        return {"summary": None, "error": f"{exc.__class__.__name__}: {exc}"}
+    return {"summary": result.summary(), "error": None}
+
+
+# --------------------------------------------------------------------------- parts
+
+
+def default_parts_dir(table: Path) -> Path:
+    """``table.csv`` -> ``table.parts/`` next to it."""
+    return table.with_name(table.stem + ".parts")
+
+
+def _part_path(parts: Path, trial_id: str) -> Path:
+    return parts / (trial_id.replace("/", "__") + ".json")
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fingerprint(trial: Trial, settings_plain: object, version: str) -> str:
+    stat = trial.video.stat()
+    digest = hashlib.sha256()
+    digest.update((trial.folder / "labels.yaml").read_bytes())
+    digest.update(json.dumps([str(trial.video.name), stat.st_size, stat.st_mtime_ns, settings_plain, version],
+                             sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
+def _read_part(path: Path, fingerprint: str) -> dict | None:
+    try:
+        part = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, json.JSONDecodeError) as exc:
+        log.warning("%s: unreadable result, recomputing (%s)", path, exc)
+        return None
+    if part.get("version") != _PART_VERSION or part.get("fingerprint") != fingerprint:
+        log.info("%s: inputs or settings changed, recomputing", path.name)
+        return None
+    return part
+
+
+def _label_row(trial: Trial) -> dict:
+    lab = trial.labels
+    row = {
+        "trial_id": trial.trial_id,
+        "object": lab.object,
+        "trial": lab.trial,
+        "fill_index": lab.fill_index,
+        "fill_ml": lab.fill_ml,
+        "period_frames": lab.period_frames,
+        "fps": lab.fps,
+        "source": lab.source,
+        "amplitude_mm": lab.amplitude_mm,
+    }
+    row.update({f"pose_{k}": v for k, v in to_plain(lab.pose).items()})
+    row.update({f"lighting_{k}": v for k, v in to_plain(lab.lighting).items()})
+    return row
+
+
+# --------------------------------------------------------------------------- execution
+
+
+def _job(trial: Trial, settings: object, auto_geometry: bool) -> TrialJob:
+    geometry = trial.labels.geometry
+    if auto_geometry:
+        return TrialJob(trial.trial_id, str(trial.video), trial.labels.period_frames, settings)
+    return TrialJob(trial.trial_id, str(trial.video), trial.labels.period_frames, settings,
+                    center_xy=geometry.center_xy, axis_xy=geometry.axis_xy, roi=geometry.roi_xywh)
+
+
+def _run_local(jobs: Sequence[TrialJob], workers: int) -> Iterator[tuple[TrialJob, dict]]:
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield job, analyze_trial(job)
+        return
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(analyze_trial, job): job for job in jobs}
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                yield futures[future], future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def _run_dask(jobs: Sequence[TrialJob], scheduler: str, timeout_s: float) -> Iterator[tuple[TrialJob, dict]]:
+    from distributed import Client, as_completed
+
+    if not scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        raise ValueError(f"--scheduler {scheduler!r}: expected an address like tcp://host:8786")
+    try:
+        client = Client(scheduler, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise SchedulerUnreachable(f"cannot reach the Dask scheduler at {scheduler} ({exc})") from None
+    try:
+        futures = {client.submit(analyze_trial, job, key=f"palpate-trial-{i}-{job.trial_id}", pure=False): job
+                   for i, job in enumerate(jobs)}
+        for future in as_completed(list(futures)):
+            yield futures[future], future.result()
+    finally:
+        client.close()
+
+
+def run_batch(
+    root: str | os.PathLike,
+    table: str | os.PathLike | None = None,
+    *,
+    settings: object = None,
+    auto_geometry: bool = False,
+    force: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 10.0,
+    parts_dir: str | os.PathLike | None = None,
+    progress: Callable[[int, int, str, str], None] | None = None,
+) -> BatchSummary:
+    """Analyse every trial under ``root`` and write the table.
+
+    Parameters
+    ----------
+    root : path-like
+        Dataset folder (see :mod:`palpate.policy.dataset`).
+    table : path-like, optional
+        CSV to write; default ``root/table.csv``.
+    settings : AnalysisSettings, optional
+        Analysis settings; default: the pipeline's defaults.
+    auto_geometry : bool
+        Ignore the labels' annotated p, a and ROI and let the analysis
+        estimate them.
+    force : bool
+        Recompute trials whose results exist.
+    workers : int, optional
+        Local worker processes (default: CPU count); 1 runs in this process.
+    scheduler : str, optional
+        ``tcp://host:port`` of a Dask scheduler; overrides ``workers``.
+    connect_timeout_s : float
+        How long to try reaching the scheduler.
+    parts_dir : path-like, optional
+        Per-trial results; default ``<table>.parts`` next to the table.
+    progress : callable, optional
+        ``progress(done, total, trial_id, status)`` with status
+        ``"skipped"``, ``"done"`` or ``"failed"``, in this process.
+
+    Raises
+    ------
+    ValueError
+        Bad dataset (see :func:`discover_trials`).
+    SchedulerUnreachable
+        No scheduler at ``scheduler``; nothing is computed, nothing removed.
+    """
+    from palpate.perception.classification import palpate_version
+    from palpate.perception.pipeline import AnalysisSettings
+
+    root = Path(root)
+    trials = discover_trials(root)
+    table = Path(table) if table is not None else root / "table.csv"
+    parts = Path(parts_dir) if parts_dir is not None else default_parts_dir(table)
+    settings = settings if settings is not None else AnalysisSettings()
+    settings_plain = to_plain(settings)
+    version = palpate_version()
+    total = len(trials)
+    results: dict[str, dict] = {}
+    jobs: list[TrialJob] = []
+    fingerprints: dict[str, str] = {}
+    done = 0
+    for trial in trials:
+        fingerprints[trial.trial_id] = _fingerprint(trial, [settings_plain, auto_geometry], version)
+        part = None if force else _read_part(_part_path(parts, trial.trial_id), fingerprints[trial.trial_id])
+        if part is not None:
+            results[trial.trial_id] = part
+            done += 1
+            if progress:
+                progress(done, total, trial.trial_id, "skipped")
+        else:
+            jobs.append(_job(trial, settings, auto_geometry))
+    skipped = done
+    runner = (_run_dask(jobs, scheduler, connect_timeout_s) if scheduler
+              else _run_local(jobs, workers if workers is not None else (os.cpu_count() or 1)))
+    if jobs:
+        for job, outcome in runner:
+            part = {"version": _PART_VERSION, "trial_id": job.trial_id, "fingerprint": fingerprints[job.trial_id],
+                    **outcome}
+            _atomic_write(_part_path(parts, job.trial_id), json.dumps(part, sort_keys=True))
+            results[job.trial_id] = part
+            done += 1
+            if progress:
+                progress(done, total, job.trial_id, "failed" if outcome["error"] else "done")
+    failed = sum(1 for part in results.values() if part.get("error"))
+    _write_table(table, trials, results)
+    return BatchSummary(table=table, total=total, computed=len(jobs), skipped=skipped, failed=failed)
+
+
+# --------------------------------------------------------------------------- table
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else repr(value))
+    return str(value)
+
+
+def _write_table(table: Path, trials: Sequence[Trial], results: dict[str, dict]) -> None:
+    from palpate.perception.features import flatten_summary
+
+    rows = []
+    stat_columns: list[str] = []  # in order of first appearance
+    for trial in trials:
+        part = results[trial.trial_id]
+        row = _label_row(trial)
+        row["error"] = part.get("error")
+        if part.get("summary") is not None:
+            stats = {(f"analysis.{k}" if k in LABEL_COLUMNS else k): v for k, v in flatten_summary(part["summary"]).items()}
+            for key in stats:
+                if key not in stat_columns:
+                    stat_columns.append(key)
+            row.update(stats)
+        rows.append(row)
+    columns = list(LABEL_COLUMNS) + [c for c in stat_columns if c not in LABEL_COLUMNS]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(c)) for c in columns])
+    _atomic_write(table, buffer.getvalue())
+
+
+def read_table(path: str | os.PathLike, required: Sequence[str] = REQUIRED_COLUMNS) -> list[dict[str, str]]:
+    """Rows of a batch table as dicts of strings.
+
+    Raises
+    ------
+    ValueError
+        Unreadable file, no rows, or missing required columns (named).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read table ({exc.strerror or exc})") from None
+    reader = csv.DictReader(io.StringIO(text))
+    columns = reader.fieldnames or []
+    missing = [c for c in required if c not in columns]
+    if missing:
+        raise ValueError(f"{path}: missing columns {', '.join(missing)}")
+    rows = list(reader)
+    if not rows:
+        raise ValueError(f"{path}: the table has no rows")
+    return rows

@@ -1,0 +1,268 @@
+"""``palpate simulate``: render a squeeze video of a catalogue object with its ground truth.
+
+Writes, into a new folder ``--out``:
+
+- ``video.mkv``: grey frames, FFV1 (lossless; OpenCV reads them back bit-exactly),
+- ``truth.npz``: ``flow`` (n-1, rows, cols, 2) float32 px/frame ([..., 0] = u
+  = +x, [..., 1] = v = +y), ``center_xy`` (2,), ``axis_xy`` (2,), ``mask``
+  (rows, cols) bool, ``nu`` (n-1,), ``stimulus_mm`` (n,), ``compression_mm``
+  (n,), ``jitter_xy`` (n, 2), ``fps``, ``period_frames``, ``px_per_mm``,
+  ``bulge_ratio``,
+- ``meta.yaml``: what was simulated, with which parameters.
+
+The folder is assembled in a temporary folder next to it and renamed into
+place only when complete, so a failure leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import shutil
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from palpate.mocks.render import SimulatedClip, render_clip
+from palpate.policy.catalogue import get_object
+from palpate.policy.config import to_plain
+from palpate.sensing.video_writer import LOSSLESS_FOURCC, verify_lossless, write_video
+
+HELP = "render a synthetic squeeze video with ground-truth flow, p, a, mask and nu"
+
+log = logging.getLogger(__name__)
+
+VIDEO_NAME = "video.mkv"
+TRUTH_NAME = "truth.npz"
+META_NAME = "meta.yaml"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> ``(640, 480)`` = (cols, rows)."""
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    if cols < 16 or rows < 16:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: width and height must be at least 16 px")
+    return cols, rows
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object", default="F2", help="catalogue name (F1 F2 C1..C4 B1 B2 T1 RIGID CLAY), default F2")
+    parser.add_argument("--amplitude-mm", type=float, default=0.3, help="stimulus amplitude A, mm (default 0.3)")
+    parser.add_argument("--period-frames", type=float, default=16.0, help="stimulus period T, frames (default 16)")
+    parser.add_argument("--frames", type=int, default=243, help="number of frames (default 243)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="new output folder")
+    parser.add_argument("--fill", type=int, default=None, help="fill level index of a container (0 = empty)")
+    parser.add_argument("--noise", type=float, default=2.0, help="sensor noise sigma, grey levels (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of textures, jitter and noise (default 0)")
+    parser.add_argument("--size", type=parse_size, default=(640, 480), metavar="WxH", help="frame size (default 640x480)")
+    parser.add_argument("--fps", type=float, default=60.0, help="frame rate, Hz (default 60)")
+    parser.add_argument("--tilt-deg", type=float, default=0.0, help="camera tilt: axis rotation from vertical, deg")
+    parser.add_argument("--distractor-period", type=float, default=None, metavar="FRAMES",
+                        help="add a distractor moving with this period, frames")
+    parser.add_argument("--drive-stiffness", type=float, default=None, metavar="N_PER_MM",
+                        help="treat A as drive travel through a spring of this stiffness (default: A is compression)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Reject bad input before anything is written (ValueError naming the option)."""
+    spec = get_object(args.object)
+    try:
+        spec.check_fill(args.fill)
+    except ValueError as exc:
+        raise ValueError(f"--fill: {exc}") from None
+    if not (math.isfinite(args.amplitude_mm) and args.amplitude_mm >= 0):
+        raise ValueError(f"--amplitude-mm must be a finite number >= 0, got {args.amplitude_mm}")
+    if not (math.isfinite(args.period_frames) and args.period_frames >= 2):
+        raise ValueError(f"--period-frames must be at least 2 frames, got {args.period_frames}")
+    if args.frames < 2:
+        raise ValueError(f"--frames must be at least 2, got {args.frames}")
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps must be > 0, got {args.fps}")
+    if not (math.isfinite(args.noise) and args.noise >= 0):
+        raise ValueError(f"--noise must be >= 0 grey levels, got {args.noise}")
+    if not (math.isfinite(args.tilt_deg) and -90 <= args.tilt_deg <= 90):
+        raise ValueError(f"--tilt-deg must be within -90..90, got {args.tilt_deg}")
+    if args.distractor_period is not None and not args.distractor_period >= 2:
+        raise ValueError(f"--distractor-period must be at least 2 frames, got {args.distractor_period}")
+    if args.drive_stiffness is not None and not (math.isfinite(args.drive_stiffness) and args.drive_stiffness > 0):
+        raise ValueError(f"--drive-stiffness must be > 0 N/mm, got {args.drive_stiffness}")
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        if not out.is_dir() or any(out.iterdir()):
+            raise ValueError(f"--out {out}: already exists (choose a new folder or pass --overwrite)")
+
+
+def write_truth(path: Path, clip: SimulatedClip) -> None:
+    """Write the ground truth as ``.npz``; the flow is streamed frame by frame (never all in memory)."""
+    small = {
+        "center_xy": clip.center_xy,
+        "axis_xy": clip.axis_xy,
+        "mask": clip.mask,
+        "nu": clip.nu,
+        "stimulus_mm": clip.stimulus_mm,
+        "compression_mm": clip.compression_mm,
+        "jitter_xy": np.array([pose.jitter_xy for pose in clip.poses]),
+        "fps": np.float64(clip.fps),
+        "period_frames": np.float64(clip.period_frames),
+        "px_per_mm": np.float64(clip.px_per_mm),
+        "bulge_ratio": np.float64(clip.bulge_ratio),
+    }
+    n_flow = len(clip.poses) - 1
+    rows, cols = clip.video.shape[1:]
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as archive:
+        for name, value in small.items():
+            with archive.open(f"{name}.npy", "w") as handle:
+                np.lib.format.write_array(handle, np.asarray(value), allow_pickle=False)
+        with archive.open("flow.npy", "w", force_zip64=True) as handle:
+            header = {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")), "fortran_order": False,
+                      "shape": (n_flow, rows, cols, 2)}
+            np.lib.format.write_array_header_1_0(handle, header)
+            for k in range(n_flow):
+                handle.write(clip.flow_pair(k).astype("<f4", copy=False).tobytes())
+
+
+def _meta(args: argparse.Namespace, clip: SimulatedClip, seconds: float) -> dict[str, Any]:
+    spec = get_object(args.object)
+    peak_flow = float(max(np.abs(clip.flow_pair(k)).max() for k in range(len(clip.poses) - 1)))
+    finite_nu = clip.nu[np.isfinite(clip.nu)]
+    cols, rows = args.size
+    return {
+        "object": spec.name,
+        "description": spec.description,
+        "fill_index": spec.check_fill(args.fill),
+        "fill_ml": spec.fill_ml(args.fill),
+        "amplitude_mm": float(args.amplitude_mm),
+        "amplitude_is": "drive travel" if args.drive_stiffness is not None else "compression",
+        "drive_stiffness_n_per_mm": args.drive_stiffness,
+        "period_frames": float(args.period_frames),
+        "frames": int(args.frames),
+        "size": {"width": cols, "height": rows},
+        "fps": float(args.fps),
+        "noise_sigma": float(args.noise),
+        "seed": int(args.seed),
+        "tilt_deg": float(args.tilt_deg),
+        "distractor_period_frames": args.distractor_period,
+        "px_per_mm": float(clip.px_per_mm),
+        "center_xy": [float(v) for v in clip.center_xy],
+        "axis_xy": [float(v) for v in clip.axis_xy],
+        "bulge_ratio": float(clip.bulge_ratio),
+        "truth": {
+            "nu_median": float(np.median(finite_nu)) if finite_nu.size else None,
+            "peak_flow_px_per_frame": peak_flow,
+            "peak_compression_mm": float(clip.compression_mm.max()),
+            "mask_pixels": int(clip.mask.sum()),
+        },
+        "files": {"video": VIDEO_NAME, "codec": LOSSLESS_FOURCC, "truth": TRUTH_NAME},
+        "object_spec": to_plain(spec),
+        "render_seconds": round(seconds, 3),
+    }
+
+
+def _missing_ancestors(folder: Path) -> list[Path]:
+    missing = []
+    while not folder.exists():
+        missing.append(folder)
+        folder = folder.parent
+    return missing
+
+
+def simulate(args: argparse.Namespace) -> dict[str, Any]:
+    """Check the arguments, render, and write the output folder atomically; returns the metadata."""
+    check_arguments(args)
+    target = Path(args.out).absolute()
+    parent = target.parent
+    created = _missing_ancestors(parent)
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=parent))
+    except OSError as exc:
+        for folder in created:
+            _remove_quietly(folder)
+        raise OSError(f"--out {args.out}: cannot write in {parent} ({exc.strerror or exc})") from None
+    try:
+        start = time.perf_counter()
+        clip = render_clip(
+            get_object(args.object),
+            fill_index=args.fill,
+            amplitude_mm=args.amplitude_mm,
+            period_frames=args.period_frames,
+            n_frames=args.frames,
+            size=args.size,
+            fps=args.fps,
+            noise_sigma=args.noise,
+            seed=args.seed,
+            tilt_deg=args.tilt_deg,
+            drive_stiffness_n_per_mm=args.drive_stiffness,
+            distractor_period_frames=args.distractor_period,
+        )
+        seconds = time.perf_counter() - start
+        write_video(staging / VIDEO_NAME, clip.video, args.fps)
+        verify_lossless(staging / VIDEO_NAME, clip.video)
+        write_truth(staging / TRUTH_NAME, clip)
+        meta = _meta(args, clip, seconds)
+        (staging / META_NAME).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+        _move_into_place(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        for folder in created:
+            _remove_quietly(folder)
+        raise
+    meta["out"] = str(target)
+    return meta
+
+
+def _remove_quietly(folder: Path) -> None:
+    try:
+        folder.rmdir()
+    except OSError:
+        log.debug("could not remove %s", folder)
+
+
+def _move_into_place(staging: Path, target: Path) -> None:
+    """Rename the finished staging folder to the target (replacing an old one)."""
+    if not target.exists():
+        os.replace(staging, target)
+        return
+    if not target.is_dir():
+        raise ValueError(f"--out {target}: is a file, not a folder")
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
+    old.rmdir()
+    target.rename(old)
+    os.replace(staging, target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def describe(meta: dict[str, Any]) -> list[str]:
+    """Lines telling what a simulation wrote."""
+    size = meta["size"]
+    truth = meta["truth"]
+    fill = "" if meta["fill_index"] is None else f", fill {meta['fill_index']} ({meta['fill_ml']:.0f} mL)"
+    nu = "n/a" if truth["nu_median"] is None else f"{truth['nu_median']:.3f}"
+    return [
+        f"wrote {meta['out']}",
+        f"  {VIDEO_NAME}: {meta['frames']} frames {size['width']}x{size['height']} at {meta['fps']:g} fps, "
+        f"{meta['files']['codec']} lossless (verified)",
+        f"  {TRUTH_NAME}: flow, p, a, mask, nu, stimulus;  {META_NAME}",
+        f"  object {meta['object']}{fill}: A = {meta['amplitude_mm']:g} mm ({meta['amplitude_is']}), "
+        f"T = {meta['period_frames']:g} frames, {meta['px_per_mm']:.2f} px/mm",
+        f"  truth: nu median {nu}, peak flow {truth['peak_flow_px_per_frame']:.3f} px/frame, "
+        f"peak compression {truth['peak_compression_mm']:.3f} mm; rendered in {meta['render_seconds']:.1f} s",
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    meta = simulate(args)
+    for line in describe(meta):
+        print(line)
+    return 0

@@ -1,0 +1,567 @@
+"""Datasets of squeeze trials on disk: layout, labels, discovery, generation.
+
+Layout
+------
+A dataset is a folder; each trial is a sub-folder (at any depth; hidden
+folders such as batch results are ignored) holding one video and a
+``labels.yaml``::
+
+    DATASET/
+      C2_fill3_trial1/
+        video.avi            # any video palpate can read (lossless AVI from the simulator)
+        labels.yaml
+      my_cup/take_07/        # real recordings: any folder names, same two files
+        take_07.mp4
+        labels.yaml
+
+``labels.yaml`` (schema :class:`TrialLabels`)::
+
+    object: C2              # class label (required)
+    trial: 1                # repetition / session: the cross-validation group (required)
+    period_frames: 15.19    # stimulus period in frames (required)
+    fps: 60.0               # frame rate in Hz (required)
+    fill_index: 3           # containers: fill level 0 (empty) .. ; omit for non-containers
+    fill_ml: 282.0          # optional, liquid volume
+    video: video.avi        # optional when the folder holds exactly one video
+    source: recorded        # recorded | simulated | probe
+    pose: {x_px: 0, y_px: 0, tilt_deg: 0, scale: 1}            # optional, as known
+    lighting: {level: 1, gradient: 0, gradient_deg: 0, flicker: 0}  # optional
+    geometry:               # optional manual annotation, as the paper did; else automatic
+      center_xy: [320.0, 240.0]   # p, px
+      axis_xy: [0.0, 1.0]         # a
+      roi_xywh: [250, 160, 140, 160]
+
+A run folder written by ``palpate probe`` is a trial too when a
+``labels.yaml`` is added to it; the video is the run's recorded video
+(``video:`` names it when the run holds several).
+
+:func:`generate_dataset` builds the paper's Sect. VI-B design from the
+simulator; it writes each video first and ``labels.yaml`` last (atomically),
+so a folder with labels is complete and an interrupted generation resumes
+where it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+
+from palpate.policy.config import ConfigError, load_config, to_plain
+
+__all__ = [
+    "LABELS_FILE",
+    "VIDEO_SUFFIXES",
+    "PAPER_OBJECTS",
+    "Pose",
+    "Lighting",
+    "Geometry",
+    "TrialLabels",
+    "Trial",
+    "GenerationSettings",
+    "discover_trials",
+    "load_labels",
+    "write_labels",
+    "generate_dataset",
+    "planned_trials",
+]
+
+log = logging.getLogger(__name__)
+
+LABELS_FILE = "labels.yaml"
+#: file suffixes taken for videos when ``labels.video`` is not given
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".m4v")
+#: the seven object types of the paper's Sect. VI-B
+PAPER_OBJECTS = ("C1", "C2", "C3", "C4", "B1", "B2", "T1")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Where the object sits in the image, relative to a centred, upright view.
+
+    Attributes
+    ----------
+    x_px, y_px : float
+        Offset of the object centre from the image centre, px (+x right, +y down).
+    tilt_deg : float
+        Rotation of the squeeze axis on screen, degrees counter-clockwise.
+    scale : float
+        Apparent size relative to the nominal (camera distance).
+    """
+
+    x_px: float = 0.0
+    y_px: float = 0.0
+    tilt_deg: float = field(default=0.0, metadata={"ge": -90, "le": 90})
+    scale: float = field(default=1.0, metadata={"gt": 0.1, "le": 10})
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Illumination of the scene (multiplicative on the grey levels).
+
+    Attributes
+    ----------
+    level : float
+        Overall brightness factor.
+    gradient : float
+        Relative brightness change across the image width (0: uniform;
+        0.4: one side 20 % darker, the other 20 % brighter).
+    gradient_deg : float
+        Direction of the gradient, degrees counter-clockwise from +x.
+    flicker : float
+        Relative amplitude of a mains flicker (100 Hz, aliased by the frame
+        rate; not periodic at the stimulus).
+    """
+
+    level: float = field(default=1.0, metadata={"gt": 0, "le": 10})
+    gradient: float = field(default=0.0, metadata={"ge": 0, "le": 2})
+    gradient_deg: float = 0.0
+    flicker: float = field(default=0.0, metadata={"ge": 0, "le": 0.5})
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """A manual annotation of where to measure (the paper's protocol, Sect. VI).
+
+    Any field left out is estimated automatically by the analysis.
+
+    Attributes
+    ----------
+    center_xy : tuple of float, optional
+        Centre of compression p, (x, y) px.
+    axis_xy : tuple of float, optional
+        Axis of compression a, (x, y), any length.
+    roi_xywh : tuple of int, optional
+        Region of the object, (x, y, width, height) px.
+    """
+
+    center_xy: tuple[float, float] | None = None
+    axis_xy: tuple[float, float] | None = None
+    roi_xywh: tuple[int, int, int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.roi_xywh is not None and min(self.roi_xywh[2:]) < 4:
+            raise ValueError(f"roi_xywh: width and height must be >= 4 px, got {self.roi_xywh}")
+        if self.axis_xy is not None and math.hypot(*self.axis_xy) == 0:
+            raise ValueError("axis_xy: must not be zero")
+
+
+@dataclass(frozen=True)
+class TrialLabels:
+    """Schema of a trial's ``labels.yaml`` (see the module docstring)."""
+
+    object: str
+    trial: int
+    period_frames: float = field(metadata={"gt": 2})
+    fps: float = field(metadata={"gt": 0})
+    fill_index: int | None = field(default=None, metadata={"ge": 0})
+    fill_ml: float | None = field(default=None, metadata={"ge": 0})
+    video: str | None = None
+    source: str = field(default="recorded", metadata={"choices": ("recorded", "simulated", "probe")})
+    amplitude_mm: float | None = field(default=None, metadata={"gt": 0})
+    seed: int | None = None
+    pose: Pose = field(default_factory=Pose)
+    lighting: Lighting = field(default_factory=Lighting)
+    geometry: Geometry = field(default_factory=Geometry)
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.object.strip():
+            raise ValueError("object: must not be empty")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial found on disk.
+
+    Attributes
+    ----------
+    trial_id : str
+        Folder relative to the dataset root, with ``/`` separators.
+    folder : Path
+    video : Path
+    labels : TrialLabels
+    """
+
+    trial_id: str
+    folder: Path
+    video: Path
+    labels: TrialLabels
+
+
+def load_labels(path: Path) -> TrialLabels:
+    """Read and validate one ``labels.yaml``; ConfigError names key, file and line."""
+    return load_config(path, TrialLabels)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _without_none(value: object) -> object:
+    if isinstance(value, dict):
+        kept = {k: _without_none(v) for k, v in value.items() if v is not None and v != ""}
+        return {k: v for k, v in kept.items() if v != {}}
+    if isinstance(value, (list, tuple)):
+        return [_without_none(v) for v in value]
+    return value
+
+
+def write_labels(folder: Path, labels: TrialLabels) -> Path:
+    """Write ``folder/labels.yaml`` atomically (None values omitted)."""
+    plain = _without_none(to_plain(labels))
+    path = folder / LABELS_FILE
+    _atomic_write_text(path, yaml.safe_dump(plain, sort_keys=False))
+    return path
+
+
+def _is_hidden(path: Path, root: Path) -> bool:
+    return any(part.startswith((".", "_")) for part in path.relative_to(root).parts)
+
+
+def _videos_in(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES)
+
+
+def _trial_video(folder: Path, labels: TrialLabels, labels_path: Path) -> Path:
+    if labels.video is not None:
+        video = (folder / labels.video).resolve()
+        if not video.is_file():
+            raise ConfigError(f"{labels_path}: video: {labels.video} does not exist in {folder}")
+        return video
+    videos = _videos_in(folder)
+    if not videos:
+        raise ConfigError(f"{labels_path}: no video in {folder} (suffixes {', '.join(VIDEO_SUFFIXES)})")
+    if len(videos) > 1:
+        names = ", ".join(v.name for v in videos)
+        raise ConfigError(f"{labels_path}: several videos in {folder} ({names}); name one with `video:`")
+    return videos[0]
+
+
+def discover_trials(root: str | os.PathLike) -> list[Trial]:
+    """All trials under ``root``, sorted by trial id.
+
+    Raises
+    ------
+    ValueError
+        ``root`` missing or not a folder, no trials in it, a folder with
+        videos but no ``labels.yaml`` (a mixed-up dataset), ``root``
+        itself being a trial, or two trials with the same object, fill
+        level and trial number.
+    ConfigError
+        A ``labels.yaml`` with missing or invalid keys (file and line named).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: dataset folder does not exist")
+    if (root / LABELS_FILE).exists():
+        raise ValueError(f"{root} is a single trial (it holds {LABELS_FILE}); give the dataset folder above it")
+    trials: list[Trial] = []
+    unlabelled: list[str] = []
+    for dirpath, dirnames, _ in os.walk(root):
+        folder = Path(dirpath)
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
+        if folder == root or _is_hidden(folder, root):
+            continue
+        labels_path = folder / LABELS_FILE
+        if not labels_path.is_file():
+            if _videos_in(folder):
+                unlabelled.append(folder.relative_to(root).as_posix())
+            continue
+        labels = load_labels(labels_path)
+        trials.append(Trial(folder.relative_to(root).as_posix(), folder, _trial_video(folder, labels, labels_path), labels))
+    if unlabelled:
+        shown = ", ".join(unlabelled[:3]) + (" ..." if len(unlabelled) > 3 else "")
+        raise ValueError(f"{root}: {len(unlabelled)} folder(s) hold a video but no {LABELS_FILE}: {shown}")
+    if not trials:
+        raise ValueError(f"{root}: no trials found (expected sub-folders with a video and {LABELS_FILE})")
+    seen: dict[tuple, str] = {}
+    for t in trials:
+        key = (t.labels.object, t.labels.fill_index, t.labels.trial)
+        if key in seen:
+            raise ValueError(
+                f"{root}: trials {seen[key]} and {t.trial_id} both claim object {key[0]}, "
+                f"fill {key[1]}, trial {key[2]}"
+            )
+        seen[key] = t.trial_id
+    return sorted(trials, key=lambda t: t.trial_id)
+
+
+# --------------------------------------------------------------------------- generation
+
+
+@dataclass(frozen=True)
+class GenerationSettings:
+    """The simulated design (defaults: the paper's Table I clip at 640x480).
+
+    Attributes
+    ----------
+    objects : tuple of str
+        Catalogue names.
+    trials : int
+        Repetitions of every object at every fill level.
+    seed : int
+        Base seed; each trial's pose, lighting and noise derive from it and
+        the trial's name, so a trial is the same whatever else is generated.
+    size : tuple of int
+        (width, height) in px.
+    n_frames : int
+    period_frames : float
+        Stimulus period; 243/16 frames as in Table I.
+    fps : float
+    amplitude_mm : float
+        Nominal jaw travel; each trial varies it by ``amplitude_jitter``.
+    amplitude_jitter, position_jitter, tilt_range_deg, scale_range, level_range,
+    gradient_max, flicker_max : float
+        Ranges of the per-trial variation (uniform): relative amplitude
+        change; offset as a fraction of the image size; tilt in degrees;
+        (min, max) scale and brightness; gradient and flicker as in
+        :class:`Lighting`.
+    noise_sigma : float
+        Camera noise, grey levels.
+    frame_fill : float
+        Share of the frame the object spans at scale 1.
+    roi_margin : float
+        The annotated ROI is the object's bounding box shrunk by this share
+        of its size on each side (clear of the jaws and the background).
+    annotate : bool
+        Write the true p, a and ROI into the labels (the paper's manual
+        annotation); False leaves them to the automatic estimates.
+    """
+
+    objects: tuple[str, ...] = PAPER_OBJECTS
+    trials: int = 2
+    seed: int = 0
+    size: tuple[int, int] = (640, 480)
+    n_frames: int = 243
+    period_frames: float = 243 / 16
+    fps: float = 60.0
+    amplitude_mm: float = 3.0
+    amplitude_jitter: float = 0.15
+    position_jitter: float = 0.06
+    tilt_range_deg: float = 10.0
+    scale_range: tuple[float, float] = (0.85, 1.15)
+    level_range: tuple[float, float] = (0.7, 1.3)
+    gradient_max: float = 0.4
+    flicker_max: float = 0.02
+    noise_sigma: float = 2.0
+    frame_fill: float = 0.5
+    roi_margin: float = 0.1
+    annotate: bool = True
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if min(self.size) < 16:
+            raise ValueError(f"size must be at least 16x16 px, got {self.size[0]}x{self.size[1]}")
+        if self.n_frames < 3 * self.period_frames:
+            raise ValueError(
+                f"{self.n_frames} frames hold fewer than three periods of {self.period_frames:.2f} frames"
+            )
+
+
+@dataclass(frozen=True)
+class PlannedTrial:
+    """One trial of the design before it is rendered."""
+
+    trial_id: str
+    object: str
+    fill_index: int | None
+    trial: int
+
+
+def planned_trials(settings: GenerationSettings, catalogue: dict) -> list[PlannedTrial]:
+    """Every (object, fill level, trial) of the design, in a stable order."""
+    plan = []
+    for name in settings.objects:
+        if name not in catalogue:
+            raise ValueError(f"unknown object {name!r} (known: {', '.join(catalogue)})")
+        spec = catalogue[name]
+        levels: Iterable[int | None] = range(spec.fill_levels) if spec.is_container else [None]
+        for level in levels:
+            for trial in range(1, settings.trials + 1):
+                fill = "" if level is None else f"_fill{level}"
+                plan.append(PlannedTrial(f"{name}{fill}_trial{trial}", name, level, trial))
+    return plan
+
+
+def _trial_rng(settings: GenerationSettings, trial_id: str) -> np.random.Generator:
+    return np.random.default_rng([settings.seed, zlib.crc32(trial_id.encode("utf-8"))])
+
+
+def draw_conditions(settings: GenerationSettings, trial_id: str) -> tuple[Pose, Lighting, float, int]:
+    """Pose, lighting, amplitude (mm) and noise seed of one trial (deterministic)."""
+    rng = _trial_rng(settings, trial_id)
+    width, height = settings.size
+    pose = Pose(
+        x_px=float(rng.uniform(-1, 1) * settings.position_jitter * width),
+        y_px=float(rng.uniform(-1, 1) * settings.position_jitter * height),
+        tilt_deg=float(rng.uniform(-1, 1) * settings.tilt_range_deg),
+        scale=float(rng.uniform(*settings.scale_range)),
+    )
+    lighting = Lighting(
+        level=float(rng.uniform(*settings.level_range)),
+        gradient=float(rng.uniform(0, settings.gradient_max)),
+        gradient_deg=float(rng.uniform(0, 360)),
+        flicker=float(rng.uniform(0, settings.flicker_max)),
+    )
+    amplitude = settings.amplitude_mm * float(1 + rng.uniform(-1, 1) * settings.amplitude_jitter)
+    return pose, lighting, amplitude, int(rng.integers(0, 2**31 - 1))
+
+
+def apply_lighting(video: np.ndarray, lighting: Lighting) -> np.ndarray:
+    """Multiply a video by a brightness level and a static linear gradient.
+
+    (The flicker is rendered by the simulator.)
+
+    Parameters
+    ----------
+    video : ndarray, shape (n, rows, cols), float32
+        Grey levels 0..255.
+    lighting : Lighting
+
+    Returns
+    -------
+    ndarray, shape (n, rows, cols), float32
+        Clipped to 0..255.
+    """
+    _, rows, cols = video.shape
+    y, x = np.mgrid[0:rows, 0:cols].astype(np.float32)
+    angle = math.radians(lighting.gradient_deg)
+    # projection on the gradient direction (screen y is down: ccw means -y)
+    along = ((x - cols / 2) * math.cos(angle) - (y - rows / 2) * math.sin(angle)) / cols
+    gain = lighting.level * (1.0 + lighting.gradient * along)
+    return np.clip(video * gain[None], 0, 255).astype(np.float32)
+
+
+def object_roi(mask: np.ndarray, margin: float) -> tuple[int, int, int, int]:
+    """Bounding box ``(x, y, w, h)`` px of a mask ``(rows, cols)`` shrunk by ``margin`` of its size per side."""
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        raise ValueError("the object mask is empty")
+    x0, x1, y0, y1 = int(cols.min()), int(cols.max()) + 1, int(rows.min()), int(rows.max()) + 1
+    dx, dy = int(round(margin * (x1 - x0))), int(round(margin * (y1 - y0)))
+    return (x0 + dx, y0 + dy, max(4, x1 - x0 - 2 * dx), max(4, y1 - y0 - 2 * dy))
+
+
+def generate_dataset(
+    out: str | os.PathLike,
+    settings: GenerationSettings,
+    *,
+    force: bool = False,
+    progress: Callable[[int, int, str, bool], None] | None = None,
+) -> list[Path]:
+    """Render the design into ``out`` (one folder per trial).
+
+    Parameters
+    ----------
+    out : path-like
+        Dataset folder (created).  Trials already complete (``labels.yaml``
+        present) are kept unless ``force``.
+    settings : GenerationSettings
+    force : bool
+        Re-render trials that exist.
+    progress : callable, optional
+        ``progress(done, total, trial_id, skipped)`` after each trial.
+
+    Returns
+    -------
+    list of Path
+        The trial folders of the design, in order.
+    """
+    from palpate.mocks.render import render_clip
+    from palpate.policy.catalogue import load_catalogue
+    from palpate.sensing.video_writer import write_video
+
+    catalogue = load_catalogue()
+    plan = planned_trials(settings, catalogue)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    folders = []
+    for done, item in enumerate(plan, start=1):
+        folder = out / item.trial_id
+        folders.append(folder)
+        if (folder / LABELS_FILE).is_file() and not force:
+            if progress:
+                progress(done, len(plan), item.trial_id, True)
+            continue
+        folder.mkdir(exist_ok=True)
+        spec = catalogue[item.object]
+        pose, lighting, amplitude, seed = draw_conditions(settings, item.trial_id)
+        clip = render_clip(
+            spec,
+            fill_index=item.fill_index,
+            amplitude_mm=amplitude,
+            period_frames=settings.period_frames,
+            n_frames=settings.n_frames,
+            size=settings.size,
+            fps=settings.fps,
+            noise_sigma=settings.noise_sigma,
+            seed=seed,
+            tilt_deg=pose.tilt_deg,
+            center_offset_px=(pose.x_px, pose.y_px),
+            frame_fill=settings.frame_fill * pose.scale,
+            flicker=lighting.flicker,
+        )
+        video = apply_lighting(clip.video, lighting)
+        video_name = "video.avi"
+        write_video(folder / video_name, video, settings.fps)
+        labels = TrialLabels(
+            object=item.object,
+            trial=item.trial,
+            period_frames=float(settings.period_frames),
+            fps=float(settings.fps),
+            fill_index=item.fill_index,
+            fill_ml=None if item.fill_index is None else float(spec.fill_ml(item.fill_index)),
+            video=video_name,
+            source="simulated",
+            amplitude_mm=float(amplitude),
+            seed=seed,
+            pose=pose,
+            lighting=lighting,
+            geometry=Geometry(
+                center_xy=(float(clip.center_xy[0]), float(clip.center_xy[1])),
+                axis_xy=(float(clip.axis_xy[0]), float(clip.axis_xy[1])),
+                roi_xywh=object_roi(clip.mask, settings.roi_margin),
+            ) if settings.annotate else Geometry(),
+        )
+        write_labels(folder, labels)
+        log.info("generated %s", item.trial_id)
+        if progress:
+            progress(done, len(plan), item.trial_id, False)
+    return folders
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> ``(640, 480)``; ValueError otherwise."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    return width, height
+
+
+def select_objects(text: str, known: Sequence[str] = PAPER_OBJECTS) -> tuple[str, ...]:
+    """``"all"`` -> the paper's seven; else a comma list of names."""
+    if text.strip().lower() == "all":
+        return tuple(known)
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ValueError("--objects: give 'all' or a comma-separated list of object names")
+    return names

@@ -1,0 +1,268 @@
+"""The grasp decision: from what the probe found to how (and whether) to grasp.
+
+Rules (used when no trained model is configured; thresholds in
+``decision:`` of the rig config):
+
+* The probe's status gives the category: ``enough`` -> ``soft``
+  (deformation seen and measured), ``rigid`` -> ``rigid`` (nothing seen at
+  the largest stimulus), ``fragile`` -> ``fragile`` (a permanent set or a
+  crush was detected).  Any other status (no contact, faults, operator
+  stop, saturated) gives no advice: not graspable, category ``unknown``.
+* The recommended closing past contact is the closing at which the effort
+  reaches ``lift_effort`` on the measured effort-closing curve, capped by
+  ``max_closing_fraction`` of the object's width and by the largest closing
+  the grip check proved harmless.  For a fragile object it is
+  ``fragile_margin`` times the largest closing that left no damage.
+  Without effort sensing: ``rigid_closing_mm`` for rigid objects, the
+  probed amplitude otherwise.
+* Graspable: the recommended closing reaches ``lift_effort`` (or, without
+  effort sensing, the object is not fragile).
+* Confidence (0..1, rules): the fraction of the evidence that is in
+  place -- periodic flow well above threshold (SNR over twice its
+  threshold counts fully), statistics converged, and effort measured.
+
+With a trained model (``model:`` in the rig config, see
+:mod:`palpate.perception.classification`) the class and its probability
+come from the model and the closing/effort rules stay the same.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from palpate.policy.rig import DecisionSettings
+
+__all__ = ["Findings", "GraspDecision", "decide", "CATEGORY_OF_STATUS"]
+
+_log = logging.getLogger(__name__)
+
+CATEGORY_OF_STATUS = {"enough": "soft", "rigid": "rigid", "fragile": "fragile"}
+
+
+@dataclass(frozen=True)
+class Findings:
+    """What the probe established, in the units of the rig.
+
+    Attributes
+    ----------
+    status : str
+        The probe's final status (``enough``, ``rigid``, ``fragile``, ...).
+    reason : str
+        Why it ended, in words.
+    contact_mm : float or None
+        Contact opening (the object's width), mm.
+    effort_unit : str
+        Unit of every effort below.
+    closing_mm : ndarray, shape (m,)
+        Closings past contact tried by the grip check and the windows, mm.
+    effort : ndarray, shape (m,)
+        Peak effort reached at each closing (NaN: not measured).
+    safe_closing_mm : float or None
+        Largest closing that left no permanent set, mm.
+    damage_closing_mm : float or None
+        Closing at which damage was first seen, mm (None: none seen).
+    statistics : dict
+        Visual statistics of the accepted windows (``nu`` and normalized).
+    converged : bool
+        Whether the statistics were stable across windows.
+    snr : float
+        SNR of the last accepted window (NaN: none).
+    snr_threshold : float
+        The ramp's SNR threshold.
+    probed_amplitude_mm : float
+        Squeeze amplitude of the accepted windows, mm.
+    features : dict
+        Named features offered to a trained model.
+    """
+
+    status: str
+    reason: str
+    contact_mm: float | None
+    effort_unit: str = "N"
+    closing_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    effort: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    safe_closing_mm: float | None = None
+    damage_closing_mm: float | None = None
+    statistics: Mapping[str, float] = field(default_factory=dict)
+    converged: bool = False
+    snr: float = math.nan
+    snr_threshold: float = 1.0
+    probed_amplitude_mm: float = math.nan
+    features: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class GraspDecision:
+    """A JSON-ready grasp decision (see :meth:`to_dict`)."""
+
+    graspable: bool
+    category: str
+    object_class: str | None
+    closing_past_contact_mm: float | None
+    lift_effort: float | None
+    effort_unit: str
+    confidence: float
+    reason: str
+    source: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict for JSON output and run records."""
+        return {
+            "graspable": self.graspable,
+            "category": self.category,
+            "class": self.object_class,
+            "closing_past_contact_mm": self.closing_past_contact_mm,
+            "lift_effort": self.lift_effort,
+            "effort_unit": self.effort_unit,
+            "confidence": round(self.confidence, 3),
+            "reason": self.reason,
+            "source": self.source,
+        }
+
+
+def _effort_curve(findings: Findings) -> tuple[np.ndarray, np.ndarray]:
+    """Closing-effort pairs sorted by closing, finite efforts only, with (0, 0) prepended."""
+    closing = np.asarray(findings.closing_mm, dtype=float)
+    effort = np.asarray(findings.effort, dtype=float)
+    keep = np.isfinite(closing) & np.isfinite(effort)
+    order = np.argsort(closing[keep], kind="stable")
+    x = np.concatenate([[0.0], closing[keep][order]])
+    y = np.concatenate([[0.0], np.maximum.accumulate(effort[keep][order]) if keep.any() else []])
+    return x, y
+
+
+def _closing_for_effort(x: np.ndarray, y: np.ndarray, target: float) -> float | None:
+    """Smallest closing at which the (monotone) effort curve reaches ``target``; None beyond the data."""
+    if y.size < 2 or y[-1] < target:
+        return None
+    i = int(np.argmax(y >= target))
+    if i == 0:
+        return 0.0
+    x0, x1, y0, y1 = x[i - 1], x[i], y[i - 1], y[i]
+    return float(x0 + (x1 - x0) * (target - y0) / (y1 - y0)) if y1 > y0 else float(x1)
+
+
+def _effort_at(x: np.ndarray, y: np.ndarray, closing: float) -> float:
+    if y.size < 2:
+        return math.nan
+    return float(np.interp(closing, x, y))
+
+
+def _confidence(findings: Findings) -> float:
+    parts = []
+    if math.isfinite(findings.snr):
+        parts.append(min(1.0, findings.snr / (2.0 * findings.snr_threshold)))
+    parts.append(1.0 if findings.converged else 0.5)
+    parts.append(1.0 if np.isfinite(np.asarray(findings.effort, float)).any() else 0.5)
+    return float(np.mean(parts)) if findings.status == "enough" else float(np.mean(parts[1:]) if parts else 0.5)
+
+
+def _classify(model: Any, features: Mapping[str, float]) -> tuple[str, float] | None:
+    from palpate.perception.classification import predict
+
+    names: Sequence[str] = model.feature_names
+    missing = [n for n in names if n not in features]
+    if missing:
+        _log.warning("model needs features %s that the probe did not measure: rules used", missing)
+        return None
+    row = np.array([[float(features[n]) for n in names]])
+    if not np.isfinite(row).all():
+        _log.warning("features not finite: rules used")
+        return None
+    result = predict(model, row, names)
+    best = int(np.argmax(result.probabilities[0]))
+    return result.labels[0], float(result.probabilities[0, best])
+
+
+def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None) -> GraspDecision:
+    """Turn the probe's findings into a grasp decision.
+
+    Parameters
+    ----------
+    findings : Findings
+    settings : DecisionSettings
+        Lift effort (in ``findings.effort_unit``), closing caps and margins.
+    model : LinearModel, optional
+        A trained classifier; its class and probability are reported.
+
+    Returns
+    -------
+    GraspDecision
+    """
+    unit = findings.effort_unit
+    category = CATEGORY_OF_STATUS.get(findings.status)
+    if category is None or findings.contact_mm is None:
+        return GraspDecision(
+            graspable=False, category="unknown", object_class=None, closing_past_contact_mm=None,
+            lift_effort=None, effort_unit=unit, confidence=0.0,
+            reason=f"probe ended with status {findings.status} ({findings.reason}): no grasp advised",
+            source="rules",
+        )
+    x, y = _effort_curve(findings)
+    sensed = y.size > 1
+    cap = settings.max_closing_fraction * findings.contact_mm
+    if findings.safe_closing_mm is not None:
+        cap = min(cap, findings.safe_closing_mm)
+    lift = settings.lift_effort
+    if category == "fragile":
+        safe = findings.safe_closing_mm or 0.0
+        closing = settings.fragile_margin * safe
+        effort = _effort_at(x, y, closing) if sensed else math.nan
+        graspable = sensed and effort >= lift
+        where = (
+            f"damage first seen at {findings.damage_closing_mm:.2f} mm past contact"
+            if findings.damage_closing_mm is not None else "damage seen"
+        )
+        reason = (
+            f"fragile: {where}; the largest harmless closing was {safe:.2f} mm, so close at most "
+            f"{closing:.2f} mm ({effort:.2f} {unit})"
+            + ("" if graspable else f", less than the {lift:g} {unit} needed to lift: support it instead of squeezing")
+        )
+    else:
+        needed = _closing_for_effort(x, y, lift) if sensed else None
+        if needed is not None and needed <= cap:
+            closing, graspable = needed, True
+        elif sensed:
+            closing, graspable = cap, False
+        else:
+            closing = settings.rigid_closing_mm if category == "rigid" else findings.probed_amplitude_mm
+            closing, graspable = min(closing, cap), True
+        effort = _effort_at(x, y, closing) if sensed else math.nan
+        if category == "rigid":
+            reason = "rigid: no visible deformation at the largest amplitude and gain"
+        else:
+            nu = findings.statistics.get("nu", math.nan)
+            reason = f"soft: deformation measured (nu {nu:.2f})"
+        if graspable and sensed:
+            reason += f"; {lift:g} {unit} for lifting is reached {closing:.2f} mm past contact"
+        elif graspable:
+            reason += f"; no effort sensing: close {closing:.2f} mm past contact"
+        else:
+            reason += (
+                f"; {cap:.2f} mm past contact (the most allowed or proved harmless) gives only "
+                f"{effort:.2f} {unit} of the {lift:g} {unit} needed to lift"
+            )
+    object_class, confidence, source = None, _confidence(findings), "rules"
+    if model is not None:
+        classified = _classify(model, findings.features)
+        if classified is not None:
+            object_class, confidence = classified
+            source = "model"
+            reason += f"; the model says {object_class} (p={confidence:.2f})"
+    return GraspDecision(
+        graspable=bool(graspable),
+        category=category,
+        object_class=object_class,
+        closing_past_contact_mm=float(closing),
+        lift_effort=None if not math.isfinite(effort) else float(effort),
+        effort_unit=unit,
+        confidence=confidence,
+        reason=reason,
+        source=source,
+    )

@@ -1,0 +1,257 @@
+"""Run records: a folder per run, written as a stream of records as things happen.
+
+Layout of a run folder::
+
+    <out>/<YYYYmmdd-HHMMSS>-<rig>-<object>/
+        records.jsonl        one JSON object per line, flushed and fsynced
+        window_000.npz       frames, timestamps and actuator trace of window 0
+        ...
+
+The first record is ``start`` (resolved config, package versions, git
+commit, seed, device model and firmware, limits), then ``event`` records
+(``contact``, ``window``, ``ramp``, ``grip_check``, ...) in the order they
+happened, and last ``stop`` (status, exit code, reason, result) written on
+every exit path.  Array data of a window is written to its ``.npz`` first
+(to a temporary name, then renamed), so a record never names a file that
+is not complete.  A run killed halfway is readable up to its last full
+line: :func:`read_run` ignores a torn final line and reports that the stop
+record is missing.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunWriter", "RunRecords", "read_run", "environment_info", "to_json"]
+
+_log = logging.getLogger(__name__)
+
+RECORDS_FILE = "records.jsonl"
+_PACKAGES = ("palpate", "numpy", "scipy", "opencv-python-headless", "filterpy", "dynamixel-sdk", "roslibpy")
+
+
+def to_json(value: Any) -> Any:
+    """Plain JSON value of ``value``: numpy scalars and arrays, tuples, NaN -> None."""
+    if isinstance(value, Mapping):
+        return {str(k): to_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_json(value.tolist())
+    if isinstance(value, np.generic):
+        return to_json(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def _git_commit(start: Path) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=start, capture_output=True, text=True, timeout=5, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    dirty = ""
+    if out.returncode == 0:
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=start, capture_output=True, text=True, timeout=5, check=False,
+        )
+        dirty = "+dirty" if status.returncode == 0 and status.stdout.strip() else ""
+    return out.stdout.strip() + dirty if out.returncode == 0 else "unknown"
+
+
+def environment_info() -> dict[str, Any]:
+    """Python, platform, package versions and the git commit of the palpate source."""
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "packages": versions,
+        "git_commit": _git_commit(Path(__file__).resolve().parent),
+    }
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "run"
+
+
+class RunWriter:
+    """Writes one run folder; every record is flushed and fsynced when written.
+
+    Parameters
+    ----------
+    out_dir : path
+        Parent folder of run folders (created when missing).
+    label : str
+        Part of the run folder's name (rig and object).
+    clock : callable, optional
+        Returns the time stamped on each record (s); default: wall time.
+
+    Raises
+    ------
+    OSError
+        When the folder cannot be created (reported as bad input by the CLI).
+    """
+
+    def __init__(self, out_dir: str | Path, label: str, *, clock: Any = None) -> None:
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+        parent = Path(out_dir)
+        parent.mkdir(parents=True, exist_ok=True)
+        base = parent / f"{stamp}-{_slug(label)}"
+        path, n = base, 1
+        while True:
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                n += 1
+                path = base.with_name(f"{base.name}-{n}")
+        self.path = path
+        self._clock = clock
+        self._file = open(path / RECORDS_FILE, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        self._count = 0
+        self.stopped = False
+
+    def _now(self) -> float:
+        return float(self._clock()) if self._clock is not None else _dt.datetime.now(_dt.timezone.utc).timestamp()
+
+    def write(self, kind: str, **payload: Any) -> None:
+        """Append one record ``{"kind": kind, "seq": n, "t": ..., **payload}`` and flush it to disk."""
+        if self._file.closed:
+            raise ValueError(f"run {self.path} is closed")
+        record = {"kind": kind, "seq": self._count, "t": self._now(), **payload}
+        line = json.dumps(to_json(record), allow_nan=False)
+        self._file.write(line + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._count += 1
+
+    def start(self, *, config: Mapping[str, Any], seed: int | None, device: Mapping[str, Any], **extra: Any) -> None:
+        """The start record: resolved config, versions, git commit, seed, device model and firmware."""
+        self.write("start", config=config, seed=seed, device=device, environment=environment_info(), **extra)
+
+    def event(self, event: str, **payload: Any) -> None:
+        """An ``event`` record (``contact``, ``window``, ``ramp``, ...)."""
+        self.write("event", event=event, **payload)
+
+    def save_arrays(self, name: str, **arrays: np.ndarray) -> str:
+        """Write ``name.npz`` completely (temporary file, then rename); returns the file name."""
+        final = self.path / f"{_slug(name)}.npz"
+        temporary = final.with_name(final.name + ".partial")
+        with open(temporary, "wb") as handle:
+            np.savez(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, final)
+        return final.name
+
+    def stop(self, *, status: str, exit_code: int, reason: str, **payload: Any) -> None:
+        """The stop record (written once; later calls are ignored with a warning)."""
+        if self.stopped:
+            _log.warning("run %s: stop record already written, ignoring %s", self.path, status)
+            return
+        self.write("stop", status=status, exit_code=exit_code, reason=reason, **payload)
+        self.stopped = True
+
+    def close(self) -> None:
+        """Close the records file."""
+        if not self._file.closed:
+            self._file.close()
+
+
+@dataclass
+class RunRecords:
+    """A run folder as read back.
+
+    Attributes
+    ----------
+    path : Path
+        The run folder.
+    start : dict or None
+        The start record.
+    events : list of dict
+        The event records in order.
+    stop : dict or None
+        The stop record; None when the run was killed before writing it.
+    torn : bool
+        Whether the last line was incomplete (the process died while writing).
+    """
+
+    path: Path
+    start: dict[str, Any] | None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    stop: dict[str, Any] | None = None
+    torn: bool = False
+
+    @property
+    def complete(self) -> bool:
+        """A start record, a stop record and no torn line."""
+        return self.start is not None and self.stop is not None and not self.torn
+
+    def of(self, event: str) -> list[dict[str, Any]]:
+        """The event records named ``event``."""
+        return [e for e in self.events if e.get("event") == event]
+
+    def arrays(self, file_name: str) -> dict[str, np.ndarray]:
+        """Arrays of an ``.npz`` named in a record (no pickles are loaded)."""
+        with np.load(self.path / file_name, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+
+
+def read_run(path: str | Path) -> RunRecords:
+    """Read a run folder, tolerating a torn last line (a killed run).
+
+    Raises
+    ------
+    ValueError
+        When the folder has no records file or a line other than the last is
+        not valid JSON (the file was damaged, not merely cut short).
+    """
+    path = Path(path)
+    try:
+        lines = (path / RECORDS_FILE).read_text(encoding="utf-8").split("\n")
+    except OSError as exc:
+        raise ValueError(f"{path}: not a run folder ({exc.strerror or exc})") from None
+    if lines and lines[-1] == "":
+        lines.pop()
+    run = RunRecords(path=path, start=None)
+    for number, line in enumerate(lines, start=1):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                run.torn = True
+                break
+            raise ValueError(f"{path / RECORDS_FILE}:{number}: damaged record") from None
+        kind = record.get("kind")
+        if kind == "start":
+            run.start = record
+        elif kind == "stop":
+            run.stop = record
+        else:
+            run.events.append(record)
+    return run

@@ -1,0 +1,395 @@
+"""One probing window: whole cycles of the squeeze, filmed frame by frame, then analysed.
+
+Recording (:class:`WindowRecorder`): the LIMITS engineer's
+:class:`~palpate.actuators.stimulus.StimulusStreamer` commands
+``d(t) = A (1 - cos 2 pi t/T) / 2`` below the contact opening for a whole
+number of cycles at the camera's frame rate, and one frame is grabbed per
+tick with its timestamp.  Every command and reading is kept as it happens,
+so a window cut short by a fault still has its trace.  At each cycle
+boundary the recorder checks for damage:
+
+* permanent set: the effort at the rest point (d = 0) fell below the rest
+  effort found at contact by more than ``damage.rest_effort_drop`` of it;
+* crush: the peak effort of a cycle fell by more than
+  ``damage.peak_effort_drop`` from the previous cycle's peak;
+
+either raises :class:`DamageDetected` at once.  After the last cycle the
+jaws rest at contact for ``window.settle_s`` and the rest opening and
+effort are measured (:func:`check_rest` compares them with contact).
+
+Analysis (:func:`analyze_window`): the achieved stimulus is estimated from
+the measured openings (never from the commands), and its period in frames
+(achieved period in s times the measured frame rate) is the period the
+matched filter and the harmonic statistics use.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from palpate.actuators.base import ActuatorState, Clock
+from palpate.actuators.limits import GuardedActuator
+from palpate.actuators.stimulus import SqueezeWaveform, StimulusEstimate, StimulusStreamer, estimate_stimulus
+from palpate.perception.pipeline import AnalysisResult, AnalysisSettings, analyze_video
+from palpate.policy.contact import Contact, settle
+from palpate.policy.ramp import Observation
+from palpate.policy.rig import DamageSettings, WindowSettings
+from palpate.sensing.base import FrameSource
+
+__all__ = [
+    "DamageDetected",
+    "OperatorStopped",
+    "WindowRecording",
+    "WindowRecorder",
+    "check_rest",
+    "analyze_window",
+    "observation",
+    "period_of",
+]
+
+_log = logging.getLogger(__name__)
+
+GREY_RANGE = (0.0, 255.0)
+
+
+class DamageDetected(RuntimeError):
+    """The object took a permanent set or was crushed: stop at once and open.
+
+    Attributes
+    ----------
+    kind : str
+        ``"permanent_set"`` or ``"crushed"``.
+    """
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class OperatorStopped(RuntimeError):
+    """The operator asked to stop; the current cycle was finished first."""
+
+
+@dataclass
+class WindowRecording:
+    """What one window recorded (possibly cut short).
+
+    Attributes
+    ----------
+    index : int
+        Window number from 0.
+    amplitude_mm, period_s : float
+        Commanded squeeze amplitude (mm) and period (s).
+    cycles : int
+        Commanded number of cycles.
+    frames : list of ndarray, each (rows, cols) float32
+        One grey frame per tick.
+    frame_t : list of float
+        Capture times, s on the rig clock.
+    frame_index : list of int
+        The source's frame counters (gaps are dropped frames).
+    trace : list of tuple
+        ``(t_command, commanded_mm, t_state, measured_mm, effort)`` per tick,
+        times in s on the rig clock.
+    peak_effort : list of float
+        Peak effort of each finished cycle, device unit.
+    rest_effort : float
+        Effort at contact after the window (NaN until measured).
+    rest_opening_mm : float
+        Measured opening at contact after the window, mm.
+    complete : bool
+        Whether every cycle was recorded.
+    """
+
+    index: int
+    amplitude_mm: float
+    period_s: float
+    cycles: int
+    frames: list[np.ndarray] = field(default_factory=list)
+    frame_t: list[float] = field(default_factory=list)
+    frame_index: list[int] = field(default_factory=list)
+    trace: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    peak_effort: list[float] = field(default_factory=list)
+    rest_effort: float = math.nan
+    rest_opening_mm: float = math.nan
+    complete: bool = False
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything as arrays (for the run folder's ``window_NNN.npz``).
+
+        ``frames (n, rows, cols) float32``, ``frame_t (n,)`` s,
+        ``frame_index (n,)``, ``trace (m, 5)`` (columns as :attr:`trace`),
+        ``peak_effort (cycles,)``.
+        """
+        frames = np.stack(self.frames).astype(np.float32) if self.frames else np.zeros((0, 0, 0), np.float32)
+        return {
+            "frames": frames,
+            "frame_t": np.asarray(self.frame_t, dtype=float),
+            "frame_index": np.asarray(self.frame_index, dtype=np.int64),
+            "trace": np.asarray(self.trace, dtype=float).reshape(-1, 5),
+            "peak_effort": np.asarray(self.peak_effort, dtype=float),
+        }
+
+    @property
+    def measured_fps(self) -> float:
+        """Frame rate from the frame timestamps (median interval), Hz; NaN with < 2 frames."""
+        if len(self.frame_t) < 2:
+            return math.nan
+        dt = float(np.median(np.diff(self.frame_t)))
+        return 1.0 / dt if dt > 0 else math.nan
+
+    def deepest_mm(self, contact_mm: float) -> float:
+        """Deepest measured squeeze below contact, mm (0 when nothing was measured)."""
+        measured = np.asarray([row[3] for row in self.trace], dtype=float)
+        measured = measured[np.isfinite(measured)]
+        return float(max(0.0, contact_mm - measured.min())) if measured.size else 0.0
+
+
+def period_of(settings: WindowSettings, fps: float) -> float:
+    """Commanded period in s (``period_s``, or ``period_frames`` at ``fps``)."""
+    return settings.period_s if settings.period_s is not None else settings.period_frames / fps
+
+
+class _Watch:
+    """The actuator as the streamer sees it: commands and readings pass, every tick is kept and checked."""
+
+    def __init__(self, recorder: WindowRecorder) -> None:
+        self._r = recorder
+        self.name = recorder.actuator.name
+        self.effort_unit = recorder.actuator.effort_unit
+        self._t_command = math.nan
+        self._command = math.nan
+
+    def command_opening(self, opening_mm: float) -> None:
+        self._t_command = self._r.clock.now()
+        self._command = float(opening_mm)
+        self._r.actuator.command_opening(opening_mm)
+
+    def read_state(self) -> ActuatorState:
+        state = self._r.actuator.read_state()
+        self._r._on_state(self._t_command, self._command, state)
+        return state
+
+
+class WindowRecorder:
+    """Record one window; the partial recording stays in :attr:`recording` whatever happens.
+
+    Parameters
+    ----------
+    actuator : GuardedActuator
+        Enabled, resting at contact.
+    camera : FrameSource
+        Opened.
+    clock : Clock
+    contact : Contact
+    damage : DamageSettings
+    stop_requested : callable
+        Polled at each cycle boundary; True finishes the window there with
+        :class:`OperatorStopped`.
+    """
+
+    def __init__(
+        self,
+        actuator: GuardedActuator,
+        camera: FrameSource,
+        clock: Clock,
+        contact: Contact,
+        damage: DamageSettings,
+        *,
+        stop_requested: Callable[[], bool] = lambda: False,
+    ) -> None:
+        self.actuator = actuator
+        self.camera = camera
+        self.clock = clock
+        self.contact = contact
+        self.damage = damage
+        self.stop_requested = stop_requested
+        self.recording: WindowRecording | None = None
+        self._t0 = math.nan
+        self._cycle = 0
+        self._cycle_peak = -math.inf
+
+    def record(self, index: int, amplitude_mm: float, settings: WindowSettings) -> WindowRecording:
+        """Squeeze ``settings.cycles`` cycles at ``amplitude_mm`` and film them.
+
+        Raises
+        ------
+        DamageDetected, OperatorStopped
+            At a cycle boundary (the recording so far stays in :attr:`recording`).
+        ActuatorError, SourceError
+            From the device or the camera, as they happen.
+        """
+        fps = float(self.camera.fps)
+        period = period_of(settings, fps)
+        self.recording = rec = WindowRecording(index, float(amplitude_mm), period, settings.cycles)
+        waveform = SqueezeWaveform(self.contact.opening_mm, float(amplitude_mm), period)
+        limits = self.actuator.limits
+        waveform.check(max_amplitude_mm=limits.max_amplitude_mm, max_speed_mm_s=limits.max_speed_mm_s)
+        self._t0 = self.clock.now()
+        self._cycle, self._cycle_peak = 0, -math.inf
+        streamer = StimulusStreamer(_Watch(self), self.clock, fps, on_tick=self._grab)
+        streamer.run(waveform, settings.cycles)
+        rest = settle(self.actuator, self.clock, settings.settle_s)
+        tail = rest[len(rest) // 2 :]
+        rec.rest_opening_mm = float(np.nanmean([s.opening_mm for s in tail]))
+        efforts = [s.effort for s in tail if math.isfinite(s.effort)]
+        rec.rest_effort = float(np.mean(efforts)) if efforts else math.nan
+        rec.complete = True
+        return rec
+
+    def _grab(self, _t: float) -> None:
+        frame = self.camera.read()
+        rec = self.recording
+        rec.frames.append(np.asarray(frame.image, dtype=np.float32))
+        rec.frame_t.append(float(frame.t))
+        rec.frame_index.append(int(frame.index))
+
+    def _on_state(self, t_command: float, command: float, state: ActuatorState) -> None:
+        rec = self.recording
+        rec.trace.append((t_command, command, state.t, state.opening_mm, state.effort))
+        cycle = int(math.floor((t_command - self._t0) / rec.period_s + 1e-6))
+        if cycle > self._cycle:
+            self._end_cycle(state)
+            self._cycle = cycle
+            self._cycle_peak = -math.inf
+        if math.isfinite(state.effort):
+            self._cycle_peak = max(self._cycle_peak, state.effort)
+
+    def _end_cycle(self, rest_state: ActuatorState) -> None:
+        """Checks at the rest point that ends a cycle (``rest_state`` is its reading)."""
+        rec, dmg = self.recording, self.damage
+        if math.isfinite(self._cycle_peak):
+            previous = rec.peak_effort[-1] if rec.peak_effort else math.nan
+            rec.peak_effort.append(self._cycle_peak)
+            drop = previous - self._cycle_peak
+            if math.isfinite(previous) and drop > max(dmg.peak_effort_drop * previous, dmg.effort_tolerance):
+                raise DamageDetected(
+                    "crushed",
+                    f"peak effort fell from {previous:.3g} to {self._cycle_peak:.3g} {rest_state.effort_unit} "
+                    f"in cycle {len(rec.peak_effort) - 1} of window {rec.index}: crushed",
+                )
+        problem = check_rest(self.contact, rest_state.opening_mm, rest_state.effort, dmg, opening_check=False)
+        if problem is not None:
+            raise DamageDetected("permanent_set", f"{problem} at the end of cycle {self._cycle} of window {rec.index}")
+        if self.stop_requested():
+            raise OperatorStopped(f"operator stop: window {rec.index} ended after cycle {self._cycle}")
+
+
+def check_rest(
+    contact: Contact, opening_mm: float, effort: float, damage: DamageSettings, *, opening_check: bool = True
+) -> str | None:
+    """A sign of permanent set at the rest opening, in words; None when there is none.
+
+    The effort at the rest point must not fall by more than
+    ``damage.rest_effort_drop`` of the contact's rest effort (and by more than
+    ``damage.effort_tolerance``); with ``opening_check`` the measured rest
+    opening must stay within ``damage.rest_opening_drift_mm`` of contact.
+    """
+    base = contact.rest_effort
+    if math.isfinite(base) and math.isfinite(effort):
+        drop = base - effort
+        if drop > max(damage.rest_effort_drop * base, damage.effort_tolerance):
+            return f"effort at rest fell from {base:.3g} to {effort:.3g}: permanent set"
+    if opening_check and math.isfinite(opening_mm):
+        drift = opening_mm - contact.opening_mm
+        if abs(drift) > damage.rest_opening_drift_mm:
+            return f"rest opening drifted by {drift:+.3f} mm from contact: permanent set"
+    return None
+
+
+def achieved_stimulus(rec: WindowRecording) -> StimulusEstimate | None:
+    """The squeeze as measured in the window's trace; None when it cannot be estimated."""
+    trace = np.asarray(rec.trace, dtype=float).reshape(-1, 5)
+    if trace.shape[0] < 8:
+        return None
+    t0 = trace[0, 0]
+    try:
+        return estimate_stimulus(trace[:, 2] - t0, trace[:, 3], rec.period_s)
+    except ValueError as exc:
+        _log.warning("window %d: achieved stimulus not estimated (%s)", rec.index, exc)
+        return None
+
+
+@dataclass(frozen=True)
+class WindowAnalysis:
+    """Perception's answer for one window at one gain, with the stimulus it used."""
+
+    result: AnalysisResult
+    achieved: StimulusEstimate | None
+    period_frames: float
+    period_source: str
+    clip_fraction: float
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready: perception's summary plus the stimulus and clipping."""
+        out = dict(self.result.summary())
+        out["clip_fraction"] = self.clip_fraction
+        out["period_source"] = self.period_source
+        if self.achieved is not None:
+            a = self.achieved
+            out["achieved"] = {
+                "amplitude_mm": a.amplitude_mm, "amplitude_sd_mm": a.amplitude_sd_mm,
+                "period_s": a.period_s, "period_sd_s": a.period_sd_s, "lag_s": a.lag_s,
+            }
+        return out
+
+
+def analyze_window(
+    rec: WindowRecording,
+    gain: float,
+    settings: AnalysisSettings,
+    *,
+    achieved: StimulusEstimate | None = None,
+) -> WindowAnalysis:
+    """Run perception on a recorded window with gain ``gain`` at the ACHIEVED period.
+
+    Parameters
+    ----------
+    rec : WindowRecording
+        A complete recording.
+    gain : float
+        Motion gain G.
+    settings : AnalysisSettings
+    achieved : StimulusEstimate, optional
+        Reuse an estimate (the same window analysed at several gains).
+
+    Raises
+    ------
+    InputError
+        When the window is too short for perception.
+    """
+    achieved = achieved_stimulus(rec) if achieved is None else achieved
+    fps = rec.measured_fps
+    if not math.isfinite(fps):
+        fps = 1.0 / rec.period_s  # degenerate; perception will refuse the clip
+    if achieved is not None and abs(achieved.period_s - rec.period_s) < 0.25 * rec.period_s:
+        period_frames, source = achieved.period_s * fps, "achieved (measured openings)"
+    else:
+        period_frames, source = rec.period_s * fps, "commanded (achieved stimulus not measurable)"
+    video = np.stack(rec.frames).astype(np.float32)
+    whole = int(math.floor(rec.cycles * period_frames + 1e-6))
+    video = video[: max(whole, 1)]
+    result = analyze_video(video, period_frames, settings, gain=gain)
+    low, high = GREY_RANGE
+    filtered = result.filtered
+    clip = float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0
+    return WindowAnalysis(result, achieved, float(period_frames), source, clip)
+
+
+def observation(rec: WindowRecording, analysis: WindowAnalysis, null_energy: float = 0.0) -> Observation:
+    """The ramp's view of an analysis (``null_energy``: E of the still reference at the same gain)."""
+    r = analysis.result
+    return Observation(
+        amplitude_mm=rec.amplitude_mm,
+        gain=r.gain,
+        energy=float(r.energy),
+        snr=float(r.snr),
+        flow_abs=float(r.abs_flow),
+        clip_fraction=analysis.clip_fraction,
+        null_energy=float(null_energy),
+    )

@@ -1,0 +1,175 @@
+"""Classification, grouped cross-validation and safe model storage (synthetic features)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import pickle
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from palpate.perception.classification import (
+    TrainingSettings,
+    cross_validate,
+    fit_model,
+    load_model,
+    pca_scores,
+    predict,
+    save_model,
+)
+from palpate.perception.errors import InputError
+
+NAMES = ("f0", "f1", "f2", "f3", "f4")
+
+
+def clustered(rng: np.random.Generator, n_classes: int = 4, per_group: int = 6, n_groups: int = 2, spread=0.3):
+    """Classes as Gaussian clusters; a group (trial) shifts every sample a little."""
+    centres = rng.normal(0, 2.0, size=(n_classes, len(NAMES)))
+    x, y, g, fill = [], [], [], []
+    for group in range(n_groups):
+        offset = rng.normal(0, 0.1, size=len(NAMES))
+        for c in range(n_classes):
+            for k in range(per_group):
+                level = float(k)
+                sample = centres[c] + offset + rng.normal(0, spread, size=len(NAMES))
+                sample[0] += 1.0 * level if c == 0 else 0.0  # class 0: f0 tracks the fill level
+                x.append(sample)
+                y.append(f"K{c}")
+                g.append(group)
+                fill.append(level if c == 0 else np.nan)
+    return np.array(x), y, g, np.array(fill)
+
+
+def test_grouped_cv_separable_and_chance(rng):
+    x, y, g, fill = clustered(rng, n_groups=3)
+    report = cross_validate(x, y, g, feature_names=NAMES, fill_levels=fill)
+    assert report.n_splits == 3 and report.n_groups == 3
+    assert report.accuracy == 1.0
+    assert report.confusion.trace() == len(y)
+    assert set(report.per_class_accuracy) == {"K0", "K1", "K2", "K3"}
+    # fill of K0 is carried by f0: the held-out estimate tracks it
+    assert report.fill_error["K0"]["spearman"] > 0.8
+    assert report.fill_error["K0"]["mae"] < 0.5
+    assert report.feature_fill_spearman["K0"]["f0"] > 0.8
+    # the same features with shuffled labels: near chance
+    shuffled = list(np.array(y)[rng.permutation(len(y))])
+    chance = cross_validate(x, shuffled, g, feature_names=NAMES)
+    assert chance.accuracy < 0.6
+
+
+@pytest.mark.parametrize("kind", ["logistic", "lda"])
+def test_numpy_prediction_equals_sklearn(rng, kind):
+    from sklearn.decomposition import PCA
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    x, y, _, _ = clustered(rng, n_classes=3, spread=1.5)
+    settings = TrainingSettings(classifier=kind, pca_components=3)
+    model = fit_model(x, y, feature_names=NAMES, settings=settings)
+    clf = LogisticRegression(C=settings.regularization_c, max_iter=5000) if kind == "logistic" else LinearDiscriminantAnalysis()
+    reference = make_pipeline(StandardScaler(), PCA(n_components=3, svd_solver="full"), clf).fit(x, y)
+    ours = predict(model, x, NAMES)
+    np.testing.assert_allclose(ours.probabilities, reference.predict_proba(x), atol=1e-8)
+    assert list(ours.labels) == list(reference.predict(x))
+
+
+def test_two_classes(rng):
+    x, y, g, _ = clustered(rng, n_classes=2)
+    model = fit_model(x, y, feature_names=NAMES)
+    out = predict(model, x, NAMES)
+    assert out.probabilities.shape == (len(y), 2)
+    np.testing.assert_allclose(out.probabilities.sum(axis=1), 1.0)
+    assert list(out.labels) == list(y)
+
+
+def test_single_trial_class_refused(rng):
+    x, y, g, _ = clustered(rng, n_classes=3)
+    y = list(y)
+    g = list(g)
+    keep = [i for i in range(len(y)) if not (y[i] == "K2" and g[i] == 1)]
+    with pytest.raises(InputError, match="class K2 has a single trial"):
+        cross_validate(x[keep], [y[i] for i in keep], [g[i] for i in keep], feature_names=NAMES)
+
+
+def test_bad_features_refused(rng):
+    x, y, g, _ = clustered(rng, n_classes=2)
+    x[3, 2] = np.nan
+    with pytest.raises(InputError, match=r"samples \[3\] have non-finite features \(f2\)"):
+        fit_model(x, y, feature_names=NAMES)
+    with pytest.raises(InputError, match="feature names"):
+        fit_model(x, y, feature_names=NAMES[:3])
+
+
+def test_save_load_roundtrip(rng, tmp_path):
+    x, y, g, fill = clustered(rng)
+    model = fit_model(x, y, feature_names=NAMES, fill_levels=fill)
+    path = save_model(tmp_path / "model", model)
+    assert path.name == "model.npz"
+    loaded = load_model(path, feature_names=NAMES)
+    a, b = predict(model, x, NAMES), predict(loaded, x, NAMES)
+    np.testing.assert_array_equal(a.probabilities, b.probabilities)
+    np.testing.assert_array_equal(a.fill, b.fill)
+    assert np.isfinite(a.fill[np.array(y) == "K0"]).all() and np.isnan(a.fill[np.array(y) != "K0"]).all()
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_version_and_feature_mismatch_refused(rng, tmp_path):
+    x, y, _, _ = clustered(rng, n_classes=2)
+    model = fit_model(x, y, feature_names=NAMES)
+    old = save_model(tmp_path / "old.npz", dataclasses.replace(model, palpate_version="0.0.0-other"))
+    with pytest.raises(InputError, match="trained by palpate 0.0.0-other"):
+        load_model(old)
+    path = save_model(tmp_path / "m.npz", model)
+    with pytest.raises(InputError, match="differ from the expected"):
+        load_model(path, feature_names=("f0", "f1"))
+    renamed = ("g0",) + NAMES[1:]
+    with pytest.raises(InputError, match=r"missing \['f0'\], unexpected \['g0'\]"):
+        predict(model, x, renamed)
+
+
+class _Payload:
+    """Unpickling this would create the marker file: proof that code ran."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_pickle_payload_cannot_run(tmp_path):
+    marker = tmp_path / "code_ran"
+    raw = tmp_path / "raw.npz"
+    raw.write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(InputError, match="not a palpate model"):
+        load_model(raw)
+    # an .npz archive whose entries are pickled object arrays
+    crafted = tmp_path / "crafted.npz"
+    payload = np.empty(1, dtype=object)
+    payload[0] = _Payload(marker)
+    buffer = io.BytesIO()
+    np.save(buffer, payload, allow_pickle=True)
+    with zipfile.ZipFile(crafted, "w") as zf:
+        zf.writestr("header_json.npy", buffer.getvalue())
+        zf.writestr("coef.npy", buffer.getvalue())
+    with pytest.raises(InputError, match="pickled or object data"):
+        load_model(crafted)
+    # a string entry (not numeric) is refused too
+    strings = tmp_path / "strings.npz"
+    np.savez(strings, header_json=np.array(["{}"]))
+    with pytest.raises(InputError, match="numbers only"):
+        load_model(strings)
+    assert not marker.exists()
+
+
+def test_pca_scores_variance_order(rng):
+    x, _, _, _ = clustered(rng, n_classes=3)
+    scores, explained = pca_scores(x)
+    assert scores.shape == (x.shape[0], 2)
+    assert explained[0] >= explained[1] > 0
+    assert np.var(scores[:, 0]) >= np.var(scores[:, 1])

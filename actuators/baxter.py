@@ -301,6 +301,8 @@ class BaxterGripper(LifecycleActuator):
 
     def _fail(self, error: Exception) -> Exception:
         """``error`` with a note on the attempt to leave the gripper open (raise the result)."""
+        if isinstance(error, NotCalibratedError):  # it cannot move at all: nothing to open
+            return error
         note = self._leave_open()
         _log.error("%s: %s (%s)", self.name, error, note)
         if isinstance(error, DeviceFaultError):
@@ -451,6 +453,8 @@ class BaxterGripper(LifecycleActuator):
         if not self._wait(lambda: self._state is not None, cfg.state_timeout_s):
             self._shutdown()
             raise CommunicationError(f"{self.name}: no message on {ns}/state within {cfg.state_timeout_s:g} s")
+        with self._cond:  # number on from an earlier session's echo, so it cannot acknowledge new commands
+            self._sequence = self._acked
         self._wait(lambda: self._properties is not None, min(cfg.state_timeout_s, 0.5))
         props = self._properties or {}
         return DeviceInfo(
@@ -509,8 +513,8 @@ class BaxterGripper(LifecycleActuator):
         faults = tuple(name for name in ("error", "missed") if state.get(name) == TRUE)
         return ActuatorState(
             t=self._state_t,
-            opening_mm=self.config.mm_from_percent(float(state["position"])),
-            effort=float(state["force"]),
+            opening_mm=self.config.mm_from_percent(float(state.get("position", math.nan))),
+            effort=float(state.get("force", math.nan)),
             effort_unit=self.effort_unit,
             moving=_tristate(state.get("moving")),
             faults=faults,

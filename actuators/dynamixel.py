@@ -448,6 +448,8 @@ class DynamixelGripper(LifecycleActuator):
 
     # -- lifecycle hooks -------------------------------------------------------------
     def _connect(self) -> DeviceInfo:
+        self.specs.clear()
+        self.firmware.clear()
         self.bus.open()
         try:
             for dxl_id in self.ids:

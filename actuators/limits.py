@@ -321,6 +321,8 @@ class GuardedActuator:
         """Enable the actuator and start the limiter from the measured opening."""
         self.actuator.enable()
         state = self.read_state()
+        if not math.isfinite(state.opening_mm):
+            raise LimitError(f"{self.name}: cannot start the limiter: the measured opening is unknown")
         low, high = self.limits.window()
         self._previous = min(max(state.opening_mm, low), high)
         self._previous_t = self.clock.now()
@@ -337,16 +339,17 @@ class GuardedActuator:
         """
         if self._fault is not None:
             raise LimitError(f"{self.name}: fault latched ({self._fault}); only safe_open/close allowed")
-        self._send(opening_mm, log_clamp=True)
+        self._send(opening_mm, user_command=True)
 
-    def _send(self, opening_mm: float, *, log_clamp: bool) -> float:
+    def _send(self, opening_mm: float, *, user_command: bool) -> float:
+        """Limit and send one opening; clamps of user commands are logged and counted (ramp steps are not)."""
         if self._previous is None or self._previous_t is None:
             raise LifecycleError(f"{self.name}: cannot command before enable")
         now = self.clock.now()
         output, clamped = limit(
             opening_mm, self._previous, max(0.0, now - self._previous_t), self.limits, contact_mm=self._contact_mm
         )
-        if clamped and log_clamp:
+        if clamped and user_command:
             self.clamp_count += 1
             _log.warning(
                 "%s: clamped opening %.4f mm -> %.4f mm (previous %.4f mm, dt %.4f s)",
@@ -432,7 +435,7 @@ class GuardedActuator:
         _log.info("%s: safe open to %.3f mm in %d steps", self.name, target, n_steps)
         for _ in range(n_steps):
             self.clock.sleep(self._safe_step_s)
-            if self._send(target, log_clamp=False) == target:
+            if self._send(target, user_command=False) == target:
                 break
         tolerance = max(self.limits.fault_margin_mm, 0.05)
         deadline = self.clock.now() + self._settle_timeout_s

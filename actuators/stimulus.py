@@ -397,7 +397,7 @@ def estimate_stimulus(
         noise_var = max(float(np.mean(residual**2)), 1e-12)
     cov = np.asarray(ekf.P) * noise_var / float(ekf.R[0, 0])  # rescale to the final noise estimate
 
-    offset, a, b, freq = x
+    offset, a, b, freq = (float(v) for v in x)
     r = math.hypot(a, b)
     if r == 0 or freq <= 0:
         raise ValueError("no periodic motion found in the samples")
@@ -417,7 +417,7 @@ def estimate_stimulus(
         period_sd_s=period_sd,
         phase_rad=phase,
         phase_sd_rad=phase_sd,
-        offset_mm=float(offset),
+        offset_mm=offset,
         offset_sd_mm=math.sqrt(max(cov[0, 0], 0.0)),
         residual_sd_mm=math.sqrt(noise_var),
         n_samples=int(t.size),

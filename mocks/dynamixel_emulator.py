@@ -7,7 +7,8 @@ master side and writes status packets back, so the real ``dynamixel_sdk``
 USB serial adapter.  It answers ping, broadcast ping, read, write, reg
 write / action, sync read / write, bulk read / write, reboot, factory
 reset and clear, only at the baud rate the servo is set to (read back from
-the pty's termios settings).
+the pty's termios settings).  Fast sync/bulk read (0x8A, 0x9A) are not
+emulated: a unicast gets an instruction error, a broadcast no answer.
 
 Each :class:`EmulatedServo` holds a control table from
 :mod:`palpate.actuators.dynamixel_tables`, refuses EEPROM writes while its
@@ -159,12 +160,9 @@ class JawMechanics:
         return 1 if self.ticks_closed > self.ticks_open else -1
 
     def opening_mm(self, ticks: float) -> float:
+        """Jaw opening in mm at a horn position in ticks."""
         frac = (ticks - self.ticks_closed) / (self.ticks_open - self.ticks_closed)
         return self.closed_mm + frac * (self.open_mm - self.closed_mm)
-
-    def ticks(self, opening_mm: float) -> float:
-        frac = (opening_mm - self.closed_mm) / (self.open_mm - self.closed_mm)
-        return self.ticks_closed + frac * (self.ticks_open - self.ticks_closed)
 
 
 @dataclass(frozen=True)
@@ -390,7 +388,10 @@ class EmulatedServo:
             self.reboot_count += 1
 
     def factory_reset(self, option: int) -> int:
-        """Reset to factory values: 0xFF all, 0x01 all but ID, 0x02 all but ID and baud."""
+        """Reset to factory values: 0xFF all, 0x01 all but ID, 0x02 all but ID and baud.
+
+        Refused with an access error while torque is on (the emulator's choice).
+        """
         if option not in (0xFF, 0x01, 0x02):
             return ERR_DATA_RANGE
         if self.torque_on:
@@ -544,6 +545,7 @@ class DynamixelEmulator:
         self.packets_seen = 0
         self._reader = PacketReader()
         self._last_t: float | None = None
+        self._world_started = False
         self._asleep_until: dict[int, float] = {}
         self._master: int | None = None
         self._slave: int | None = None
@@ -702,8 +704,10 @@ class DynamixelEmulator:
                     return elastic(world.rest_width_mm - mechanics.opening_mm(ticks)) / k  # type: ignore[attr-defined]
             force_n = max(0.0, float(world.force_n()))
             servo.step(dt, force_n / servo.motor.newton_per_ma, mechanics.closing_sign, load_at)
-        openings = [max(0.0, mechanics.opening_mm(s.position_ticks)) for s in self.servos]
-        world.update(sum(openings) / len(openings), now)
+        if dt > 0 or not self._world_started:  # a zero step would reset the world's squeeze rate
+            openings = [max(0.0, mechanics.opening_mm(s.position_ticks)) for s in self.servos]
+            world.update(sum(openings) / len(openings), now)
+            self._world_started = True
         force_n = max(0.0, float(world.force_n()))
         for servo in self.servos:
             servo.step(0.0, force_n / servo.motor.newton_per_ma, mechanics.closing_sign)

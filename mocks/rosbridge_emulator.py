@@ -27,6 +27,7 @@ import json
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -38,6 +39,7 @@ __all__ = ["EmulatedGripperSettings", "RosbridgeEmulator"]
 _log = logging.getLogger(__name__)
 
 _BISECTION_STEPS = 30
+_HISTORY = 100_000  # operations and commands kept for inspection
 
 
 class WorldLike(Protocol):
@@ -264,10 +266,10 @@ class RosbridgeEmulator:
         #: fault knobs (set from any thread)
         self.publish_state = True
         self.ignore_commands = False
-        #: every rosbridge operation received, in order (dicts as sent by the client)
-        self.received: list[dict[str, Any]] = []
-        #: every gripper command received (EndEffectorCommand dicts)
-        self.commands: list[dict[str, Any]] = []
+        #: the last rosbridge operations received, in order (dicts as sent by the client)
+        self.received: deque[dict[str, Any]] = deque(maxlen=_HISTORY)
+        #: the last gripper commands received (EndEffectorCommand dicts)
+        self.commands: deque[dict[str, Any]] = deque(maxlen=_HISTORY)
         self.connections_seen = 0
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None

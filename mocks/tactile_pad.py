@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,7 @@ __all__ = [
     "render_plate_with_hole",
     "render_cylinder",
     "SlidingPlateSource",
+    "JawPadSource",
 ]
 
 
@@ -278,6 +280,64 @@ class SlidingPlateSource:
             self.shape, self.truth_xy[k], self.hole_radius, self.load, plate_size=self.plate_size
         )
         return TactileFrame(index=k, t=k / self.rate_hz, forces=self.pad.read(load))
+
+    def close(self) -> None:
+        self._next = None
+
+
+class JawPadSource:
+    """A :class:`~palpate.sensing.tactile.TactileSource`: a pad on a jaw of the mock gripper.
+
+    The pad reads the simulated world's squeeze force spread over a round
+    contact patch (the object's face pressed on the pad): each forcel gets
+    ``force * coverage / total coverage``, N.  Readings are taken at the
+    shared clock's current time, so they follow the world the gripper
+    squeezes.
+
+    Parameters
+    ----------
+    world : World
+        The simulated object (``force_n()`` in N).
+    clock : Clock
+        The rig's clock (``now()`` in s).
+    pad : TactilePad, optional
+        Default: a 10x10 pad with the dead forcel of the seed's prototype.
+    patch_radius : float
+        Radius of the contact patch, forcels.
+    rate_hz : float
+        Nominal read rate, Hz.
+    """
+
+    def __init__(
+        self,
+        world: Any,
+        clock: Any,
+        pad: TactilePad | None = None,
+        *,
+        patch_radius: float = 3.0,
+        rate_hz: float = 100.0,
+    ) -> None:
+        self.world = world
+        self.clock = clock
+        self.pad = pad or TactilePad(PadConfig(noise_sigma=2.0))
+        self.shape = self.pad.shape
+        self.rate_hz = float(rate_hz)
+        xs, ys = _subsample_grid(self.shape, 8)
+        centre = ((self.shape[1] - 1) / 2.0, (self.shape[0] - 1) / 2.0)
+        cover = ((xs - centre[0]) ** 2 + (ys - centre[1]) ** 2 <= patch_radius**2).mean(axis=-1)
+        self._share = cover / cover.sum()
+        self._next: int | None = None
+
+    def open(self) -> None:
+        self._next = 0
+
+    def read(self) -> TactileFrame:
+        if self._next is None:
+            raise SourceError("jaw pad: read() before open() or after close()")
+        k = self._next
+        self._next += 1
+        load = float(self.world.force_n()) * self._share
+        return TactileFrame(index=k, t=float(self.clock.now()), forces=self.pad.read(load))
 
     def close(self) -> None:
         self._next = None

@@ -69,21 +69,48 @@ def _log10_of(key: str) -> Callable[[Mapping], float]:
     return derive
 
 
-def _roi_aspect(flat: Mapping) -> float:
-    """log(extent along a / extent across a) of the ROI rectangle."""
+def _roi_extents(flat: Mapping) -> tuple[float, float]:
+    """Extents (px) along and across the axis a of the object whose bounding box is the ROI.
+
+    A box of extents L along a and M across it, seen with a at angle t from
+    the image's y axis, has the bounding box ``w = L|sin t| + M|cos t|``,
+    ``h = L|cos t| + M|sin t|``; solved for L, M (NaN near 45 degrees, where
+    the box does not tell them apart).
+    """
     w, h = _feature(flat, "roi_xywh.2"), _feature(flat, "roi_xywh.3")
     ax, ay = abs(_feature(flat, "axis_xy.0")), abs(_feature(flat, "axis_xy.1"))
     norm = math.hypot(ax, ay)
     if not (w > 0 and h > 0 and norm > 0):
+        return math.nan, math.nan
+    sin_t, cos_t = ax / norm, ay / norm
+    det = cos_t**2 - sin_t**2
+    if abs(det) < 0.5:  # tilted by more than 30 degrees from either image axis
+        return math.nan, math.nan
+    along = (cos_t * h - sin_t * w) / det
+    across = (cos_t * w - sin_t * h) / det
+    return (along, across) if along > 0 and across > 0 else (math.nan, math.nan)
+
+
+def _roi_aspect(flat: Mapping) -> float:
+    """log(extent along a / extent across a) of the object in the ROI."""
+    along, across = _roi_extents(flat)
+    return math.log(along / across) if math.isfinite(along) else math.nan
+
+
+def _relative_flow(flat: Mapping) -> float:
+    """log10 of the mean |V| per unit gain over the object's size (px/frame per px: a strain rate)."""
+    along, across = _roi_extents(flat)
+    flow = _feature(flat, "abs_flow_per_unit_gain_px_per_frame")
+    if not (math.isfinite(along) and math.isfinite(flow) and flow > 0):
         return math.nan
-    ax, ay = ax / norm, ay / norm
-    return math.log((ax * w + ay * h) / (ay * w + ax * h))
+    return math.log10(flow / math.sqrt(along * across))
 
 
 #: derived features: name -> function of the flattened summary
 _DERIVED: dict[str, Callable[[Mapping], float]] = {
     "log_roi_aspect": _roi_aspect,
     "log10_snr": _log10_of("snr"),
+    "log10_relative_flow": _relative_flow,
     "log10_abs_flow_per_unit_gain": _log10_of("abs_flow_per_unit_gain_px_per_frame"),
     "log10_energy_per_unit_gain2": _log10_of("energy_per_unit_gain2"),
 }

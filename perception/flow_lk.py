@@ -77,7 +77,7 @@ def lucas_kanade_pair(
     nxt: np.ndarray,
     init: np.ndarray | None = None,
     *,
-    sigma: float = 4.0,
+    sigma: float = 8.0,
     levels: int = 4,
     iterations: int = 2,
     min_eigenvalue: float = 1e-3,
@@ -94,7 +94,9 @@ def lucas_kanade_pair(
     init : ndarray, shape (rows, cols, 2), optional
         Starting flow, px/frame (u = +x, v = +y).
     sigma : float
-        Standard deviation of the Gaussian window, px (at every level).
+        Standard deviation of the Gaussian window, px (at every level).  The
+        default 8 suits faint texture and sub-pixel motion (it averages
+        noise); 4 is better at motion boundaries (Sintel).
     levels : int
         Pyramid levels (1 = no pyramid); fewer when the image is small.
     iterations : int

@@ -5,7 +5,9 @@ Conventions (DESIGN.md): points are ``(x, y)`` in pixels with x = column
 same frame.  A ROI is ``(x, y, w, h)`` in pixels: columns ``x .. x+w-1``,
 rows ``y .. y+h-1``.
 
-The estimators here work on the *harmonic amplitude* of the flow (the
+p and a come from the affine model of the periodic motion (p: its
+stagnation point, refined from the least-squares intersection of the motion
+lines; a: its direction of strongest strain).  The estimators work on the *harmonic amplitude* of the flow (the
 complex 2-vector ``C(x)`` of the flow's component at the stimulus frequency
 1/T, see :func:`palpate.perception.statistics.harmonic_fit`), so noise that
 is not periodic has little weight.
@@ -23,6 +25,8 @@ from palpate.perception.errors import InputError
 __all__ = [
     "least_squares_focus",
     "motion_lines",
+    "phase_aligned",
+    "affine_fit",
     "estimate_center",
     "principal_axis",
     "periodic_region",
@@ -127,15 +131,58 @@ def _pixel_grid(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     return x.astype(np.float64), y.astype(np.float64)
 
 
-def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, prior_weight: float = 1e-3) -> np.ndarray:
-    """Centre of compression p: the point the periodic motion lines meet.
+def phase_aligned(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Real motion field of in-phase periodic flow: ``Re(C exp(-i phi))`` with one global phase phi.
 
-    The lines through each masked pixel along its direction of periodic
-    motion are intersected with :func:`least_squares_focus`, weighted by
-    the motion's strength.  Two weak lines through the strength-weighted
-    centroid (one along x, one along y, each with ``prior_weight`` of the
-    total weight) keep the point defined where the lines alone leave a
-    direction free (e.g. a purely uniaxial squeeze has all lines parallel).
+    phi maximises the real part's energy over the mask (``phi = arg(sum C.C) / 2``).
+
+    Parameters
+    ----------
+    amplitude : ndarray, shape (rows, cols, 2), complex
+    mask : ndarray, shape (rows, cols), bool
+
+    Returns
+    -------
+    ndarray, shape (rows, cols, 2), float64
+        px/frame (u, v); sign arbitrary (compression or release).
+    """
+    c = amplitude[mask]
+    phi = 0.5 * np.angle(np.sum(c * c))
+    return np.real(amplitude * np.exp(-1j * phi))
+
+
+def affine_fit(field_xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least-squares affine model ``V(x) = A x + b`` of a motion field over a mask.
+
+    Weights are the vectors' lengths, so still pixels count little.
+
+    Returns
+    -------
+    A : ndarray, shape (2, 2)
+        1/frame (``V = A @ (x, y) + b``).
+    b : ndarray, shape (2,)
+        px/frame.
+    """
+    y, x = np.nonzero(mask)
+    v = field_xy[mask]
+    w = np.sqrt(np.hypot(v[:, 0], v[:, 1]))
+    design = np.column_stack([x, y, np.ones_like(x)]).astype(np.float64)
+    coef, *_ = np.linalg.lstsq(design * w[:, None], v * w[:, None], rcond=None)
+    return coef[:2].T, coef[2]
+
+
+def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, prior_weight: float = 1e-3) -> np.ndarray:
+    """Centre of compression p: the point the periodic motion converges to.
+
+    First the lines through each masked pixel along its direction of
+    periodic motion are intersected with :func:`least_squares_focus`,
+    weighted by the motion's strength (two weak lines through the
+    strength-weighted centroid, ``prior_weight`` of the total weight, keep
+    the point defined when all lines are parallel, as in a purely uniaxial
+    squeeze).  That point ``p0`` is then refined as the stagnation point of
+    the affine model ``V = A x + b`` of the phase-aligned motion, solving
+    ``A p = -b`` in least squares with a small pull toward ``p0``, so a ROI
+    that is not symmetric about p does not bias it.
 
     Parameters
     ----------
@@ -163,15 +210,23 @@ def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, prior_weight: fl
     points = np.vstack([points, centroid, centroid])
     direction = np.vstack([direction, [1.0, 0.0], [0.0, 1.0]])
     weights = np.concatenate([strength, [prior_weight * total] * 2])
-    return least_squares_focus(points, direction, weights)
+    p0 = least_squares_focus(points, direction, weights)
+    a, b = affine_fit(phase_aligned(amplitude, mask), mask)
+    pull = 1e-2 * float(np.sum(a * a))
+    lhs = a.T @ a + pull * np.eye(2)
+    return np.linalg.solve(lhs, -a.T @ b + pull * p0)
 
 
 def principal_axis(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Axis of compression a: the principal direction of the periodic flow.
+    """Axis of compression a: the principal axis of the periodic flow's deformation.
 
-    The eigenvector of the largest eigenvalue of ``sum Re(C C^H)`` over the
-    masked pixels.  The sign is fixed so that a points down the image
-    (``a_y > 0``, or ``a_x > 0`` when horizontal); no statistic depends on it.
+    The eigenvector with the largest absolute eigenvalue of the symmetric
+    part of ``A`` in the affine model ``V = A x + b`` of the phase-aligned
+    motion (the direction of strongest strain, independent of the ROI's
+    shape); when that is degenerate, the principal eigenvector of
+    ``sum Re(C C^H)`` over the mask.  The sign is fixed so that a points
+    down the image (``a_y > 0``, or ``a_x > 0`` when horizontal); no
+    statistic depends on it.
 
     Parameters
     ----------
@@ -186,12 +241,18 @@ def principal_axis(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """
     if not np.any(mask):
         raise InputError("principal_axis: the mask is empty")
-    c = amplitude[mask]
-    tensor = np.real(np.einsum("mi,mj->ij", c, np.conj(c)))
-    values, vectors = np.linalg.eigh(tensor)
-    if values[1] <= 0:
-        raise InputError("principal_axis: no periodic motion inside the mask")
-    axis = vectors[:, 1]
+    a, _ = affine_fit(phase_aligned(amplitude, mask), mask)
+    values, vectors = np.linalg.eigh(0.5 * (a + a.T))
+    order = np.argsort(np.abs(values))
+    if np.abs(values[order[1]]) > 1.5 * np.abs(values[order[0]]):
+        axis = vectors[:, order[1]]
+    else:
+        c = amplitude[mask]
+        tensor = np.real(np.einsum("mi,mj->ij", c, np.conj(c)))
+        values, vectors = np.linalg.eigh(tensor)
+        if values[1] <= 0:
+            raise InputError("principal_axis: no periodic motion inside the mask")
+        axis = vectors[:, 1]
     if axis[1] < 0 or (axis[1] == 0 and axis[0] < 0):
         axis = -axis
     return axis / np.hypot(axis[0], axis[1])

@@ -50,8 +50,8 @@ def parse_size(text: str) -> tuple[int, int]:
         cols, rows = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
-    if cols < 16 or rows < 16:
-        raise argparse.ArgumentTypeError(f"--size {text!r}: width and height must be at least 16 px")
+    if cols < 16 or rows < 16 or cols % 2 or rows % 2:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: width and height must be even and at least 16 px")
     return cols, rows
 
 
@@ -76,7 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def check_arguments(args: argparse.Namespace) -> None:
     """Reject bad input before anything is written (ValueError naming the option)."""
-    spec = get_object(args.object)
+    try:
+        spec = get_object(args.object)
+    except ValueError as exc:
+        raise ValueError(f"--object: {exc}") from None
     try:
         spec.check_fill(args.fill)
     except ValueError as exc:
@@ -103,8 +106,14 @@ def check_arguments(args: argparse.Namespace) -> None:
             raise ValueError(f"--out {out}: already exists (choose a new folder or pass --overwrite)")
 
 
-def write_truth(path: Path, clip: SimulatedClip) -> None:
-    """Write the ground truth as ``.npz``; the flow is streamed frame by frame (never all in memory)."""
+def write_truth(path: Path, clip: SimulatedClip) -> float:
+    """Write the ground truth as ``.npz``; the flow is streamed frame by frame (never all in memory).
+
+    Returns
+    -------
+    float
+        The largest flow component, px/frame.
+    """
     small = {
         "center_xy": clip.center_xy,
         "axis_xy": clip.axis_xy,
@@ -128,13 +137,16 @@ def write_truth(path: Path, clip: SimulatedClip) -> None:
             header = {"descr": np.lib.format.dtype_to_descr(np.dtype("<f4")), "fortran_order": False,
                       "shape": (n_flow, rows, cols, 2)}
             np.lib.format.write_array_header_1_0(handle, header)
+            peak = 0.0
             for k in range(n_flow):
-                handle.write(clip.flow_pair(k).astype("<f4", copy=False).tobytes())
+                flow = clip.flow_pair(k).astype("<f4", copy=False)
+                peak = max(peak, float(np.abs(flow).max()))
+                handle.write(flow.tobytes())
+    return peak
 
 
-def _meta(args: argparse.Namespace, clip: SimulatedClip, seconds: float) -> dict[str, Any]:
+def _meta(args: argparse.Namespace, clip: SimulatedClip, seconds: float, peak_flow: float) -> dict[str, Any]:
     spec = get_object(args.object)
-    peak_flow = float(max(np.abs(clip.flow_pair(k)).max() for k in range(len(clip.poses) - 1)))
     finite_nu = clip.nu[np.isfinite(clip.nu)]
     cols, rows = args.size
     return {
@@ -154,8 +166,8 @@ def _meta(args: argparse.Namespace, clip: SimulatedClip, seconds: float) -> dict
         "tilt_deg": float(args.tilt_deg),
         "distractor_period_frames": args.distractor_period,
         "px_per_mm": float(clip.px_per_mm),
-        "center_xy": [float(v) for v in clip.center_xy],
-        "axis_xy": [float(v) for v in clip.axis_xy],
+        "center_xy": [float(v) + 0.0 for v in clip.center_xy],
+        "axis_xy": [float(v) + 0.0 for v in clip.axis_xy],
         "bulge_ratio": float(clip.bulge_ratio),
         "truth": {
             "nu_median": float(np.median(finite_nu)) if finite_nu.size else None,
@@ -186,6 +198,7 @@ def simulate(args: argparse.Namespace) -> dict[str, Any]:
     try:
         parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=parent))
+        staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the result is an ordinary folder
     except OSError as exc:
         for folder in created:
             _remove_quietly(folder)
@@ -209,8 +222,8 @@ def simulate(args: argparse.Namespace) -> dict[str, Any]:
         seconds = time.perf_counter() - start
         write_video(staging / VIDEO_NAME, clip.video, args.fps)
         verify_lossless(staging / VIDEO_NAME, clip.video)
-        write_truth(staging / TRUTH_NAME, clip)
-        meta = _meta(args, clip, seconds)
+        peak_flow = write_truth(staging / TRUTH_NAME, clip)
+        meta = _meta(args, clip, seconds, peak_flow)
         (staging / META_NAME).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
         _move_into_place(staging, target)
     except BaseException:
@@ -220,6 +233,12 @@ def simulate(args: argparse.Namespace) -> dict[str, Any]:
         raise
     meta["out"] = str(target)
     return meta
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _remove_quietly(folder: Path) -> None:

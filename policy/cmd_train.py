@@ -57,6 +57,8 @@ def _usable_rows(rows: list[dict[str, str]], names: tuple[str, ...]) -> tuple[li
     for row in rows:
         if row.get("error"):
             excluded.append(f"{row['trial_id']}: {row['error']}")
+        elif row.get("periodic", "true").lower() != "true":
+            excluded.append(f"{row['trial_id']}: no periodic motion detected")
         else:
             kept.append(row)
     if not kept:
@@ -65,7 +67,7 @@ def _usable_rows(rows: list[dict[str, str]], names: tuple[str, ...]) -> tuple[li
     finite = np.isfinite(x).all(axis=1)
     for row, ok in zip(kept, finite):
         if not ok:
-            excluded.append(f"{row['trial_id']}: missing statistics (not periodic?)")
+            excluded.append(f"{row['trial_id']}: missing statistics")
     return [r for r, ok in zip(kept, finite) if ok], excluded, x[finite]
 
 

@@ -3,7 +3,10 @@
 Each statistic (nu, the normalized flow components, ...) gets its own
 scalar Kalman filter (filterpy's ``predict``/``update``) with a random-walk
 model: the material does not change between windows, so the process noise
-is small and the estimate tightens as windows agree.  The tracker is
+is small and the estimate tightens as windows agree.  The measurement
+variance is the larger of ``measurement_noise`` and the sample variance of
+the windows seen so far, so windows that disagree widen the reported
+uncertainty instead of being averaged into false confidence.  The tracker is
 converged once at least ``min_windows`` windows were fed, the newest
 window moved no estimate by more than ``tolerance`` and every estimate's
 standard deviation is below ``tolerance``.
@@ -15,6 +18,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
+import numpy as np
 from filterpy.kalman import predict, update
 
 from palpate.policy.rig import ConvergenceSettings
@@ -52,6 +56,7 @@ class StatisticsTracker:
         self._p: dict[str, float] = {}
         self._n: dict[str, int] = {}
         self._last_change: dict[str, float] = {}
+        self._history: dict[str, list[float]] = {name: [] for name in self.names}
 
     @property
     def windows(self) -> int:
@@ -67,12 +72,15 @@ class StatisticsTracker:
             z = float(stats[name])
             if not math.isfinite(z):
                 continue
+            history = self._history[name]
+            history.append(z)
             if name not in self._x:
                 self._x[name], self._p[name], self._n[name] = z, s.measurement_noise, 1
                 self._last_change[name] = math.inf
                 continue
+            noise = max(s.measurement_noise, float(np.var(history, ddof=1)))
             x, p = predict(self._x[name], self._p[name], 1.0, s.process_noise)
-            x, p = update(x, p, z, s.measurement_noise)
+            x, p = update(x, p, z, noise)
             self._last_change[name] = abs(float(x) - self._x[name])
             self._x[name], self._p[name] = float(x), float(p)
             self._n[name] += 1

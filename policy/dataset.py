@@ -168,6 +168,7 @@ class TrialLabels:
     video: str | None = None
     source: str = field(default="recorded", metadata={"choices": ("recorded", "simulated", "probe")})
     amplitude_mm: float | None = field(default=None, metadata={"gt": 0})
+    drive_stiffness_n_per_mm: float | None = field(default=None, metadata={"gt": 0})
     seed: int | None = None
     pose: Pose = field(default_factory=Pose)
     lighting: Lighting = field(default_factory=Lighting)
@@ -326,7 +327,12 @@ class GenerationSettings:
         Stimulus period; 243/16 frames as in Table I.
     fps : float
     amplitude_mm : float
-        Nominal jaw travel; each trial varies it by ``amplitude_jitter``.
+        Nominal travel of the gripper drive; each trial varies it by
+        ``amplitude_jitter``.
+    drive_stiffness_n_per_mm : float or None
+        Series stiffness between drive and jaws, N/mm: a stiff object takes
+        a smaller share of the travel than a soft one (as a compliant robot
+        gripper squeezes); None imposes the travel on every object.
     amplitude_jitter, position_jitter, tilt_range_deg, scale_range, level_range,
     gradient_max, flicker_max : float
         Ranges of the per-trial variation (uniform): relative amplitude
@@ -353,6 +359,7 @@ class GenerationSettings:
     period_frames: float = 243 / 16
     fps: float = 60.0
     amplitude_mm: float = 3.0
+    drive_stiffness_n_per_mm: float | None = 5.0
     amplitude_jitter: float = 0.15
     position_jitter: float = 0.06
     tilt_range_deg: float = 10.0
@@ -518,6 +525,7 @@ def generate_dataset(
             center_offset_px=(pose.x_px, pose.y_px),
             frame_fill=settings.frame_fill * pose.scale,
             flicker=lighting.flicker,
+            drive_stiffness_n_per_mm=settings.drive_stiffness_n_per_mm,
         )
         video = apply_lighting(clip.video, lighting)
         video_name = "video.avi"
@@ -532,6 +540,7 @@ def generate_dataset(
             video=video_name,
             source="simulated",
             amplitude_mm=float(amplitude),
+            drive_stiffness_n_per_mm=settings.drive_stiffness_n_per_mm,
             seed=seed,
             pose=pose,
             lighting=lighting,

@@ -238,6 +238,8 @@ class _Probe:
         self.pending: WindowRecording | None = None
         self.reference: WindowRecording | None = None
         self.null_energy: dict[float, float] = {}
+        self.harmless: list[tuple[float, float]] = []  # (deepest squeeze mm, peak effort) of undamaging windows
+        self.geometry: dict[str, Any] | None = None  # p, a, ROI of the first accepted window, then held
 
     # -- records ---------------------------------------------------------------------
     def _event(self, event: str, **payload: Any) -> None:
@@ -314,10 +316,11 @@ class _Probe:
             if problem is not None:
                 self._save_window(rec, damage=problem)
                 raise DamageDetected("permanent_set", f"{problem} after window {index}")
+            self.harmless.append((rec.deepest_mm(contact.opening_mm), max(rec.peak_effort, default=math.nan)))
             achieved = achieved_stimulus(rec)
             trials = []
             while True:
-                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved)
+                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry)
                 step = ramp.observe(observation(rec, analysis, self._null_energy(ramp.gain)))
                 summary = analysis.summary()
                 trials.append({"gain": analysis.result.gain, "action": step.action, "reason": step.reason,
@@ -360,6 +363,9 @@ class _Probe:
 
     def _accept(self, rec: WindowRecording, analysis: Any, stiffness: Any) -> None:
         r = analysis.result
+        if self.geometry is None:
+            self.geometry = {"center_xy": r.center_xy, "axis_xy": r.axis_xy, "roi": r.roi}
+            self._event("geometry", center_xy=r.center_xy, axis_xy=r.axis_xy, roi=r.roi, window=rec.index)
         stats = {"nu": r.nu if r.nu is not None else math.nan}
         stats.update({f"normalized_{k}": v for k, v in r.normalized_cycle.items()})
         self.tracker.add(stats)
@@ -401,25 +407,23 @@ class _Probe:
     # -- the end -----------------------------------------------------------------------
     def findings(self) -> Findings:
         res, cfg = self.result, self.cfg
-        closing, effort = [], []
+        closing = [c for c, _ in self.harmless]
+        effort = [e for _, e in self.harmless]
         if self.grip is not None:
-            closing, effort = list(self.grip.closing_mm), list(self.grip.peak_effort)
+            closing += list(self.grip.closing_mm)
+            effort += list(self.grip.peak_effort)
         contact = self.contact
-        if contact is not None:
-            for rec, _ in self.accepted:
-                closing.append(rec.deepest_mm(contact.opening_mm))
-                effort.append(max(rec.peak_effort) if rec.peak_effort else math.nan)
         stats = {k: v["value"] for k, v in res.statistics.items()}
         features = dict(stats)
         if self.accepted:
             summary = self.accepted[-1][1]["summary"]
             features.update({k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
-        safe = damage_at = None
+        safe = max(closing[: len(self.harmless)], default=0.0)
+        damage_at = None
         if self.grip is not None:
-            safe, damage_at = self.grip.safe_closing_mm, self.grip.damage_closing_mm
-        elif res.status == "fragile" and contact is not None:
-            done = [rec.deepest_mm(contact.opening_mm) for rec, _ in self.accepted]
-            safe = max(done) if done else 0.0
+            safe, damage_at = max(safe, self.grip.safe_closing_mm), self.grip.damage_closing_mm
+        elif res.status == "fragile" and self.pending is not None and contact is not None:
+            damage_at = self.pending.deepest_mm(contact.opening_mm)
         return Findings(
             status=res.status, reason=res.reason,
             contact_mm=None if contact is None else contact.opening_mm,

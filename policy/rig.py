@@ -11,7 +11,6 @@ opening or wider, then torque off) even when one step fails.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import typing
 from collections.abc import Callable
@@ -20,6 +19,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from palpate.actuators.base import Actuator, Clock, Lifecycle, MonotonicClock
+from palpate.actuators.baxter import BaxterConfig
+from palpate.actuators.dynamixel import DynamixelConfig
 from palpate.actuators.limits import GuardedActuator, SafetyLimits
 from palpate.mocks.gripper import MockGripperConfig
 from palpate.mocks.render import SceneConfig
@@ -29,22 +30,6 @@ from palpate.sensing.base import FrameSource
 
 _log = logging.getLogger(__name__)
 
-
-def _optional_class(module: str, name: str) -> Any:
-    """The class ``module.name``, or a plain mapping type while the module is not written yet.
-
-    TODO(loop): replace by direct imports once every driver module exists.
-    """
-    try:
-        return getattr(importlib.import_module(module), name)
-    except ModuleNotFoundError as exc:
-        if exc.name != module:
-            raise
-        return dict[str, Any]
-
-
-DynamixelConfig = _optional_class("palpate.actuators.dynamixel", "DynamixelConfig")
-BaxterConfig = _optional_class("palpate.actuators.baxter", "BaxterConfig")
 
 __all__ = [
     "ActuatorSection",
@@ -78,8 +63,8 @@ class ActuatorSection:
 
     driver: Literal["mock", "dynamixel", "baxter"]
     mock: MockGripperConfig | None = None
-    dynamixel: DynamixelConfig | None = None  # type: ignore[valid-type]
-    baxter: BaxterConfig | None = None  # type: ignore[valid-type]
+    dynamixel: DynamixelConfig | None = None
+    baxter: BaxterConfig | None = None
 
     def __post_init__(self) -> None:
         if getattr(self, self.driver) is None:
@@ -113,6 +98,8 @@ class OpenCVCameraSection:
     device: int | str = 0
     fps: float = field(default=60.0, metadata={"gt": 0, "le": 1000})
     size: tuple[int, int] | None = None  # (width, height) in px; None = the camera's default
+    stall_timeout_s: float = field(default=1.0, metadata={"gt": 0})
+    max_stale_frames: int = field(default=5, metadata={"ge": 0})
 
 
 @dataclass(frozen=True)
@@ -302,7 +289,6 @@ class Rig:
     camera: FrameSource
     clock: Clock
     world: Any = None
-    touched: list[str] = field(default_factory=list)
 
     def close(self, *, opening_mm: float | None = None) -> list[str]:
         """Bring the gripper to its safe state, then release the camera; every step is tried.
@@ -385,10 +371,11 @@ def _build_camera(section: CameraSection, clock: Clock, world: Any) -> FrameSour
 
         s = section.synthetic
         return SyntheticCamera(world, clock, fps=s.fps, config=s.scene)
-    from palpate.sensing.camera import OpenCVCamera
+    from palpate.sensing.camera import CameraSource
 
     o = section.opencv
-    return OpenCVCamera(o.device, fps=o.fps, size=o.size, clock=clock)
+    return CameraSource(o.device, fps=o.fps, size=o.size, stall_timeout_s=o.stall_timeout_s,
+                        max_stale_frames=o.max_stale_frames, clock=clock)
 
 
 def build_clock(kind: str) -> Clock:

@@ -345,6 +345,7 @@ def analyze_window(
     settings: AnalysisSettings,
     *,
     achieved: StimulusEstimate | None = None,
+    geometry: dict[str, object] | None = None,
 ) -> WindowAnalysis:
     """Run perception on a recorded window with gain ``gain`` at the ACHIEVED period.
 
@@ -357,6 +358,9 @@ def analyze_window(
     settings : AnalysisSettings
     achieved : StimulusEstimate, optional
         Reuse an estimate (the same window analysed at several gains).
+    geometry : dict, optional
+        ``center_xy``, ``axis_xy``, ``roi`` to hold fixed (from an earlier
+        window), so statistics of successive windows are comparable.
 
     Raises
     ------
@@ -374,7 +378,7 @@ def analyze_window(
     video = np.stack(rec.frames).astype(np.float32)
     whole = int(math.floor(rec.cycles * period_frames + 1e-6))
     video = video[: max(whole, 1)]
-    result = analyze_video(video, period_frames, settings, gain=gain)
+    result = analyze_video(video, period_frames, settings, gain=gain, **(geometry or {}))
     low, high = GREY_RANGE
     filtered = result.filtered
     clip = float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0

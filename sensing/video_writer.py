@@ -5,7 +5,8 @@ Matroska (``.mkv``) or AVI (``.avi``) container through
 ``cv2.VideoWriter``.  Float frames are rounded and clipped to 0..255
 first (that quantisation is the only loss; integral frames come back
 exactly).  OpenCV decodes them as 3 equal BGR channels; channel 0 is the
-grey frame.
+grey frame.  OpenCV's FFmpeg writer silently crops an odd width or height
+to even, so odd frame sizes are refused.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
     path : str or Path
         Ends in ``.mkv`` or ``.avi``; its folder must exist.
     video : ndarray, shape (n, rows, cols)
-        Grey levels 0..255, float (rounded) or uint8.
+        Grey levels 0..255, float (rounded) or uint8; rows and cols even.
     fps : float
         Frame rate stored in the file, Hz.
 
@@ -62,7 +63,7 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
     Raises
     ------
     ValueError
-        For a bad suffix, shape or fps.
+        For a bad suffix, shape (odd sizes included) or fps.
     OSError
         When OpenCV cannot open the file for writing.
     """
@@ -70,8 +71,13 @@ def write_video(path: str | Path, video: np.ndarray, fps: float) -> Path:
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(f"{path}: video files end in {' or '.join(VIDEO_SUFFIXES)}")
     video = np.asarray(video)
-    if video.ndim != 3 or video.shape[0] < 1 or min(video.shape[1:]) < 1:
+    if video.ndim != 3 or video.shape[0] < 1 or min(video.shape[1:]) < 2:
         raise ValueError(f"video must have shape (n, rows, cols), got {video.shape}")
+    if video.shape[1] % 2 or video.shape[2] % 2:
+        raise ValueError(
+            f"{path}: frame size {video.shape[2]}x{video.shape[1]} must be even in both directions "
+            "(OpenCV's FFV1 writer would crop it)"
+        )
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
     frames = to_uint8(video)

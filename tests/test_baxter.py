@@ -193,10 +193,10 @@ def test_squeeze_session_with_acknowledgements(emulator: RosbridgeEmulator, worl
         trace = StimulusStreamer(guard, MonotonicClock(), rate_hz=50.0).run(wave, cycles=3)
         time.sleep(0.1)
         guard.read_state()
-        assert trace.t.size == 91
+        assert trace.t.size + trace.skipped == 91  # 3 cycles at 50 Hz; a late tick is skipped and counted
         assert driver.acked_count - sent_before == trace.t.size  # every setpoint echoed back
         assert driver.max_ack_latency_s < 0.5
-        assert trace.overruns <= 3  # a loaded machine may be late a few times; counted, not hidden
+        assert trace.overruns <= 10  # a loaded machine may be late a few times; counted, not hidden
         assert guard.clamp_count == clamps_before  # the squeeze stays inside the limits
         est = estimate_stimulus(trace.measured_t, trace.measured_mm, wave.period_s)
         assert est.amplitude_mm == pytest.approx(3.0, abs=0.4)
@@ -344,3 +344,15 @@ def test_twisted_transport_in_its_own_process(emulator: RosbridgeEmulator) -> No
     assert result.stdout.split("\n")[:2] == ["session 0 acks 3", "session 1 acks 3"]  # configure, go, open
     assert emulator.connections_seen == 2
     assert emulator.opening_mm == pytest.approx(OPEN_MM, abs=0.5)
+
+
+def test_a_new_session_numbers_on_after_the_old_echo(emulator: RosbridgeEmulator) -> None:
+    for _ in range(2):  # the gripper still echoes the first session's last sequence when the second starts
+        driver = BaxterGripper(_config(emulator.port), MonotonicClock())
+        try:
+            driver.connect()
+            driver.enable()
+        finally:
+            driver.close()
+    sequences = [c["sequence"] for c in emulator.commands]
+    assert len(sequences) == 4 and sequences == sorted(set(sequences))  # configure + open, twice

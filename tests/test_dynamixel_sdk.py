@@ -296,3 +296,23 @@ def test_traffic_is_logged_at_debug(caplog: pytest.LogCaptureFixture) -> None:
     assert any("ping ID 1 -> result 0" in line for line in lines)
     assert any("write ID 1 addr 64/1 = 1 -> result 0" in line for line in lines)  # torque on
     assert any("write ID 1 addr 64/1 = 0 -> result 0" in line for line in lines)  # torque off at close
+
+
+@pytest.mark.hardware
+def test_real_servo_answers_with_a_supported_model(dxl_port: str) -> None:
+    """Read-only check of a real servo (no torque): model number at address 0, no hardware error."""
+    from palpate.actuators.dynamixel import DynamixelBus
+    from palpate.actuators.dynamixel_tables import decode_hardware_error, model_spec
+    from palpate.policy.cmd_find_port import scan_port
+
+    found = scan_port(dxl_port, [57600, 1_000_000], ids=range(0, 21))
+    assert found, f"no servo with ID 0..20 answered on {dxl_port} at 57600 or 1000000 baud"
+    servo = found[0]
+    bus = DynamixelBus(dxl_port, servo.baud)
+    bus.open()
+    try:
+        spec = model_spec(bus.read(servo.id, 0, 2, allow_alert=True))
+        address, size = spec.item("Hardware Error Status")
+        assert decode_hardware_error(bus.read(servo.id, address, size, allow_alert=True)) == ()
+    finally:
+        bus.close()

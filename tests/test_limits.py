@@ -9,7 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from palpate.actuators.base import ActuatorState, DeviceInfo, Lifecycle, LifecycleActuator, LimitError
+from palpate.actuators.base import (
+    Actuator,
+    ActuatorState,
+    CommunicationError,
+    DeviceInfo,
+    Lifecycle,
+    LifecycleActuator,
+    LimitError,
+)
 from palpate.actuators.limits import GuardedActuator, SafetyLimits, limit
 from palpate.policy.config import ConfigError, parse_config
 
@@ -239,8 +247,6 @@ class JawDouble(LifecycleActuator):
 
     def _command_opening(self, opening_mm: float) -> None:
         if self.fail_commands:
-            from palpate.actuators.base import CommunicationError
-
             raise CommunicationError("link down")
         self.commands.append(opening_mm)
         self.opening_mm = opening_mm
@@ -269,8 +275,6 @@ def guarded() -> tuple[GuardedActuator, JawDouble, ManualClock]:
 
 
 def test_guard_is_an_actuator_and_clamps_with_a_log(guarded, caplog) -> None:  # type: ignore[no-untyped-def]
-    from palpate.actuators.base import Actuator
-
     guard, device, clock = guarded
     assert isinstance(guard, Actuator)
     clock.sleep(0.01)
@@ -353,8 +357,6 @@ def test_close_opens_and_disables_even_after_a_fault(guarded) -> None:  # type: 
 
 
 def test_close_disables_when_opening_fails_and_reports_it(guarded) -> None:  # type: ignore[no-untyped-def]
-    from palpate.actuators.base import CommunicationError
-
     guard, device, _ = guarded
     guard.set_contact(45.0)
     device.fail_commands = True

@@ -34,6 +34,7 @@ camera:
     fps: 60.0
     scene:                   # palpate.mocks.render.SceneConfig
       size: [128, 96]        # width, height in px
+      frame_fill: 0.8        # the object fills most of the frame
       noise_sigma: 2.0
       seed: 0
 
@@ -49,7 +50,7 @@ probe:
   window:
     cycles: 4
     period_frames: 15        # 4 Hz at 60 fps, as in seed 000
-    settle_s: 0.1
+    settle_s: 0.3
   ramp:
     amplitude_start_mm: 0.25
     amplitude_step_mm: 1.15

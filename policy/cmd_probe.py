@@ -1,0 +1,130 @@
+"""``palpate probe``: the closed loop on a rig, a live line per window, then the result as JSON.
+
+Exit codes: 0 enough (seen, measured, decided); 2 bad input or config;
+3 device or camera fault; 4 rigid / not visible; 5 fragile (permanent set
+or crush detected, stopped at once); 6 saturated at the smallest
+amplitude; 7 no contact; 8 a dry run found a command the limits would
+clamp or a measurement beyond them; 130 operator stop (Ctrl+C: once
+finishes the cycle and opens, twice stops now).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from palpate.mocks.gripper import MockGripperConfig
+from palpate.policy.config import ConfigError
+from palpate.policy.probe import StopRequest, graded_sigint, run_probe
+from palpate.policy.records import RunWriter, to_json
+from palpate.policy.rig import (
+    ActuatorSection,
+    CameraSection,
+    RigConfig,
+    SyntheticCameraSection,
+    build_rig,
+    default_rig_path,
+    load_rig_config,
+)
+
+HELP = "probe an object: contact, gentle-first squeeze windows, statistics and a grasp decision"
+
+EXIT_DRY_RUN_BREACH = 8
+
+_log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = __doc__.split("\n\n", 1)[1]
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.add_argument("--config", type=Path, default=None,
+                        help="rig file (default: the shipped mock rig, configs/rigs/mock.yaml)")
+    parser.add_argument("--object", default=None, help="simulated object (synthetic camera only), e.g. C2")
+    parser.add_argument("--fill", type=int, default=None, help="fill level of a simulated container")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config value (dotted key), repeatable")
+    parser.add_argument("--out", type=Path, default=Path("runs"), help="parent folder of run folders")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="run the loop on the mock rig with this rig's limits and check no command is clamped")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    extra = []
+    if args.object is not None:
+        extra.append(f"camera.synthetic.object={args.object}")
+    if args.fill is not None:
+        extra.append(f"camera.synthetic.fill={args.fill}")
+    return list(args.overrides) + extra
+
+
+def _dry_run_config(cfg: RigConfig, obj: str | None, fill: int | None) -> RigConfig:
+    """The same limits and probe settings on the mock rig (simulated gripper, camera and clock)."""
+    if cfg.actuator.driver == "mock" and cfg.camera.source == "synthetic":
+        return cfg
+    low = 0.0 if cfg.limits.min_opening_mm is None else max(0.0, cfg.limits.min_opening_mm - 1.0)
+    high = 200.0 if cfg.limits.max_opening_mm is None else cfg.limits.max_opening_mm + 1.0
+    mock = MockGripperConfig(min_opening_mm=low, max_opening_mm=high, initial_opening_mm=high - 1.0)
+    camera = CameraSection(source="synthetic", synthetic=SyntheticCameraSection(object=obj or "F1", fill=fill))
+    limits = dataclasses.replace(cfg.limits, effort_unit="N", max_effort=None)
+    return dataclasses.replace(cfg, actuator=ActuatorSection(driver="mock", mock=mock), camera=camera,
+                               limits=limits, clock="simulated")
+
+
+def _fmt(value: Any, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def _live_line(line: dict[str, Any]) -> None:
+    print(
+        f"window {line['window']}: A={line['amplitude_mm']:.2f} mm G={line['gain']:g} "
+        f"E={_fmt(line['energy'], '.3g')} SNR={_fmt(line['snr'], '.3g')} nu={_fmt(line['nu'], '.3f')} "
+        f"-> {line['action']}",
+        flush=True,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    path = args.config if args.config is not None else default_rig_path()
+    cfg = load_rig_config(path, _overrides(args))
+    if (args.object is not None or args.fill is not None) and cfg.camera.source != "synthetic":
+        raise ConfigError(f"{path}: --object/--fill choose a simulated object: they need camera.source synthetic")
+    if args.dry_run:
+        cfg = _dry_run_config(cfg, args.object, args.fill)
+    model = None
+    if cfg.model is not None:
+        from palpate.perception.classification import load_model
+
+        model_path = Path(cfg.model)
+        if not model_path.is_absolute():
+            model_path = Path(path).parent / model_path
+        model = load_model(model_path)
+    if not (getattr(args, "verbose", False) or getattr(args, "debug", False)):
+        # each trial's E and SNR are on the live line; perception's per-trial warnings would repeat them
+        logging.getLogger("palpate.perception").setLevel(logging.ERROR)
+    rig = build_rig(cfg, config_dir=Path(path).parent)
+    label = cfg.name if cfg.camera.synthetic is None else f"{cfg.name}-{cfg.camera.synthetic.object}"
+    writer = RunWriter(args.out, label)
+    for line in cfg.limits.describe():
+        print(line, flush=True)
+    print(f"run folder: {writer.path}", flush=True)
+    stop = StopRequest()
+    with graded_sigint(stop):
+        result = run_probe(rig, writer=writer, stop=stop, on_window=_live_line, model=model)
+    out = result.to_dict()
+    code = result.exit_code
+    if args.dry_run:
+        clean = result.limits.get("respected", False) and result.limits.get("commands_clamped", 1) == 0
+        out["dry_run"] = {"ok": clean, "commands_clamped": result.limits.get("commands_clamped")}
+        if not clean:
+            code = EXIT_DRY_RUN_BREACH
+        elif result.status in ("enough", "rigid", "fragile", "saturated", "no_contact"):
+            code = 0
+    print(json.dumps(to_json(out), indent=2), flush=True)
+    if result.status in ("device_fault", "camera_fault", "bad_input"):
+        print(f"palpate probe: {result.status}: {result.reason}", file=sys.stderr)
+    return code

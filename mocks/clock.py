@@ -8,13 +8,10 @@ clock deterministically and as fast as the machine runs.
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Callable
 
 __all__ = ["SimulatedClock"]
-
-_log = logging.getLogger(__name__)
 
 
 class SimulatedClock:

@@ -219,6 +219,8 @@ class MockGripper(LifecycleActuator):
         self._advance(self.clock.now())
         cfg = self.config
         self._calls += 1
+        _log.debug("%s: %s (call %d) motor %.4f mm command %.4f mm", self.name, what, self._calls,
+                   self._motor, self._command)
         if cfg.fail_after_calls is not None and self._calls > cfg.fail_after_calls:
             raise CommunicationError(f"{self.name}: no answer to {what} (call {self._calls})")
         if cfg.fault_after_calls is not None and self._calls > cfg.fault_after_calls:

@@ -10,7 +10,8 @@ at rest offset ``(S, R)`` (along ``a``, across ``a``, px) is seen at
 ``p + j + axial * S a + lateral * R q`` where ``axial`` and ``lateral`` are
 the world's scales (:class:`palpate.mocks.world.WorldSnapshot`) and ``j``
 a small, non-periodic translation of the whole grasp (jitter).  The jaws
-are rigid plates whose inner faces sit at the jaw opening; a static
+are rigid plates (``jaw_depth_mm`` thick) whose inner faces sit at the
+jaw opening; a static
 textured background lies behind, optionally with a distractor blob
 moving periodically at its own frequency.  Global illumination gain
 drifts slowly and flickers; Gaussian sensor noise is added last.
@@ -104,6 +105,8 @@ class SceneConfig:
         The jaws' surface.
     jaw_width_factor : float
         Jaw width across the axis relative to the object height.
+    jaw_depth_mm : float
+        Thickness of each jaw plate along the axis, mm.
     corner_radius_factor : float
         Corner radius of the object outline relative to its smaller half-size.
     drift_per_s : float
@@ -142,6 +145,7 @@ class SceneConfig:
     jaw_contrast: float = 10.0
     jaw_scale_px: float = 3.0
     jaw_width_factor: float = field(default=0.7, metadata={"gt": 0})
+    jaw_depth_mm: float = field(default=12.0, metadata={"gt": 0})
     corner_radius_factor: float = field(default=0.15, metadata={"ge": 0, "le": 1})
     drift_per_s: float = 0.005
     flicker: float = field(default=0.003, metadata={"ge": 0, "lt": 1})
@@ -193,7 +197,7 @@ class ScenePose:
 
 
 def _band_limited(rng: np.random.Generator, shape: tuple[int, int], scale_px: float, std: float, mean: float) -> np.ndarray:
-    """Gaussian-filtered white noise with the given correlation length, std and mean (float64)."""
+    """Gaussian-filtered white noise with the given correlation length (px), std and mean; float32."""
     noise = rng.standard_normal(shape)
     smooth = cv2.GaussianBlur(noise, (0, 0), sigmaX=scale_px, sigmaY=scale_px, borderType=cv2.BORDER_REFLECT)
     smooth -= smooth.mean()
@@ -202,13 +206,46 @@ def _band_limited(rng: np.random.Generator, shape: tuple[int, int], scale_px: fl
 
 
 def _spline_coefficients(texture: np.ndarray) -> np.ndarray:
-    """Cubic B-spline coefficients of a texture (float32), for :func:`_sample_spline`."""
+    """Cubic B-spline coefficients of a texture (float32), for :func:`sample_spline`."""
     return ndimage.spline_filter(texture, order=3, output=np.float32, mode="mirror")
 
 
-def _sample_spline(coeffs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """The C2-smooth cubic spline surface at float64 positions (x, y); float32 values."""
+def sample_spline(coeffs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The C2-smooth cubic spline surface at float64 positions (x, y); float32 values.
+
+    ``coeffs`` are cubic B-spline coefficients (``scipy.ndimage.spline_filter``,
+    mirror boundary), shape (rows, cols); ``x``, ``y`` any equal shape.
+    """
     return ndimage.map_coordinates(coeffs, [y, x], order=3, prefilter=False, mode="mirror", output=np.float32)
+
+
+def _spline_taps(positions: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and weights of the 4 cubic B-spline taps at each position, each shape (4, m) (mirror boundary)."""
+    base = np.floor(positions)
+    f = positions - base
+    f2, f3 = f * f, f * f * f
+    weights = np.stack([(1 - f) ** 3, 3 * f3 - 6 * f2 + 4, -3 * f3 + 3 * f2 + 3 * f + 1, f3]) / 6.0
+    index = np.abs(base.astype(np.intp) + np.arange(-1, 3)[:, None])
+    index = np.where(index > n - 1, 2 * (n - 1) - index, index)
+    return index, weights.astype(np.float32)
+
+
+def sample_spline_grid(coeffs: np.ndarray, x_cols: np.ndarray, y_rows: np.ndarray) -> np.ndarray:
+    """The spline surface on the grid ``x_cols`` x ``y_rows`` (separable: 4 + 4 taps).
+
+    Equal to :func:`sample_spline` at ``(x_cols[None, :], y_rows[:, None])``, much faster.
+
+    Returns
+    -------
+    ndarray, shape (len(y_rows), len(x_cols)), float32
+    """
+    row_index, row_weight = _spline_taps(np.asarray(y_rows, dtype=np.float64), coeffs.shape[0])
+    col_index, col_weight = _spline_taps(np.asarray(x_cols, dtype=np.float64), coeffs.shape[1])
+    lo, hi = int(col_index.min()), int(col_index.max()) + 1
+    band = coeffs[:, lo:hi]
+    rows = sum(row_weight[k][:, None] * band[row_index[k]] for k in range(4))
+    col_index -= lo
+    return sum(rows[:, col_index[k]] * col_weight[k][None, :] for k in range(4))
 
 
 def _ramp(d: np.ndarray) -> np.ndarray:
@@ -238,12 +275,13 @@ class SceneRenderer:
         theta = math.radians(cfg.tilt_deg)
         self.axis = np.array([-math.sin(theta), math.cos(theta)])
         self.across = np.array([math.cos(theta), math.sin(theta)])
+        self._axis_aligned = cfg.tilt_deg in (0.0, 90.0, -90.0)
         self.center = np.array([(cols - 1) / 2 + cfg.center_offset_px[0], (rows - 1) / 2 + cfg.center_offset_px[1]])
         self.half_width_px = 0.5 * spec.rest_width_mm * self.px_per_mm
         self.half_height_px = 0.5 * spec.rest_height_mm * self.px_per_mm
         self.corner_px = cfg.corner_radius_factor * min(self.half_width_px, self.half_height_px)
         self.jaw_half_width_px = cfg.jaw_width_factor * self.half_height_px
-        self._jaw_depth_px = float(math.hypot(rows, cols))
+        self.jaw_depth_px = cfg.jaw_depth_mm * self.px_per_mm
 
         rng = np.random.default_rng([cfg.seed, 0])
         padded = (rows + 2 * _PAD, cols + 2 * _PAD)
@@ -334,7 +372,13 @@ class SceneRenderer:
         """Sample a padded texture (spline coefficients) at reference offsets from p."""
         x = self.center[0] + s_ref * self.axis[0] + r_ref * self.across[0] + _PAD
         y = self.center[1] + s_ref * self.axis[1] + r_ref * self.across[1] + _PAD
-        return _sample_spline(coeffs, x, y)
+        return self._sample_xy(coeffs, x, y)
+
+    def _sample_xy(self, coeffs: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        # with an axis-aligned axis every layer's map is separable: x varies along columns only, y along rows
+        if self._axis_aligned:
+            return sample_spline_grid(coeffs, x[0, :], y[:, 0])
+        return sample_spline(coeffs, x, y)
 
     def _object_layer(self, pose: ScenePose) -> tuple[tuple[slice, slice], np.ndarray, np.ndarray]:
         hs = self.half_width_px * pose.axial_scale
@@ -354,14 +398,14 @@ class SceneRenderer:
     def _jaw_layers(self, pose: ScenePose) -> list[tuple[tuple[slice, slice], np.ndarray, np.ndarray]]:
         layers = []
         origin = self.center + np.asarray(pose.jitter_xy)
-        h, w, depth = pose.jaw_half_px, self.jaw_half_width_px, self._jaw_depth_px
+        h, w, depth = pose.jaw_half_px, self.jaw_half_width_px, self.jaw_depth_px
         for sign in (1.0, -1.0):
             box = self._rect_box(origin, (sign * h, sign * (h + depth)), w)
             if box[0].start == box[0].stop or box[1].start == box[1].stop:
                 continue
             s, r = self._local(pose, box)
             into = sign * s - h  # depth into the jaw from its inner face, px
-            alpha = _ramp(into) * _ramp(w - np.abs(r))
+            alpha = _ramp(np.minimum(into, depth - into)) * _ramp(w - np.abs(r))
             s_ref = s - sign * (h - self.half_width_px)
             layers.append((box, alpha, self._sample(self._jaw_texture, s_ref, r)))
         return layers
@@ -376,7 +420,7 @@ class SceneRenderer:
         dy = self._dy[box] + (self.center[1] - cy)
         alpha = _ramp(radius - np.hypot(dx, dy))
         rest = self.distractor_at(0.0) or (cx, cy)
-        values = _sample_spline(self._distractor_texture, dx + rest[0] + _PAD, dy + rest[1] + _PAD)
+        values = self._sample_xy(self._distractor_texture, dx + rest[0] + _PAD, dy + rest[1] + _PAD)
         return box, alpha, values
 
     # -- rendering ---------------------------------------------------------------------
@@ -439,21 +483,37 @@ class SceneRenderer:
         """Pixels showing the object, shape (rows, cols), bool."""
         return self.labels(pose) == LABEL_OBJECT
 
-    def object_flow(self, pose0: ScenePose, pose1: ScenePose, mask: np.ndarray) -> np.ndarray:
+    def object_flow(
+        self, pose0: ScenePose, pose1: ScenePose, mask: np.ndarray, *, with_jitter: bool = True
+    ) -> np.ndarray:
         """Exact object flow at the mask's pixels (assumed to show the object).
+
+        Parameters
+        ----------
+        pose0, pose1 : ScenePose
+        mask : ndarray, shape (rows, cols), bool
+        with_jitter : bool
+            False leaves out the grasp's translation: the deformation alone.
 
         Returns
         -------
         ndarray, shape (m, 2), float64
             (u, v) px/frame for the ``m`` true pixels of ``mask`` in row-major order.
         """
-        dx = self._dx[mask] - pose0.jitter_xy[0]
-        dy = self._dy[mask] - pose0.jitter_xy[1]
+        return self._object_flow_at(pose0, pose1, self._dx[mask], self._dy[mask], with_jitter)
+
+    def _object_flow_at(
+        self, pose0: ScenePose, pose1: ScenePose, dx: np.ndarray, dy: np.ndarray, with_jitter: bool
+    ) -> np.ndarray:
+        """Object flow at pixels given by their offsets (dx, dy) from p, shape (m, 2)."""
+        dx = dx - pose0.jitter_xy[0]
+        dy = dy - pose0.jitter_xy[1]
         along = (pose1.axial_scale / pose0.axial_scale - 1.0) * (dx * self.axis[0] + dy * self.axis[1])
         across = (pose1.lateral_scale / pose0.lateral_scale - 1.0) * (dx * self.across[0] + dy * self.across[1])
+        shift = np.subtract(pose1.jitter_xy, pose0.jitter_xy) if with_jitter else np.zeros(2)
         out = np.empty((along.size, 2))
-        out[:, 0] = pose1.jitter_xy[0] - pose0.jitter_xy[0] + along * self.axis[0] + across * self.across[0]
-        out[:, 1] = pose1.jitter_xy[1] - pose0.jitter_xy[1] + along * self.axis[1] + across * self.across[1]
+        out[:, 0] = shift[0] + along * self.axis[0] + across * self.across[0]
+        out[:, 1] = shift[1] + along * self.axis[1] + across * self.across[1]
         return out
 
     def flow(self, pose0: ScenePose, pose1: ScenePose, labels0: np.ndarray | None = None) -> np.ndarray:
@@ -543,6 +603,9 @@ class SimulatedClip:
         Pixels that show the object in every frame.
     nu : ndarray, shape (n-1,)
         True nu of each flow frame over ``mask`` (NaN where there is no flow).
+    nu_deformation : ndarray, shape (n-1,)
+        nu of the deformation alone (the jitter's translation left out):
+        what the bulge model predicts.
     stimulus_mm : ndarray, shape (n,)
         The stimulus ``A (1 - cos 2 pi k / T) / 2``, mm (requested
         compression, or the drive's travel when a drive stiffness is given).
@@ -554,7 +617,11 @@ class SimulatedClip:
     bulge_ratio : float
         Effective bulge ratio of the object (fill included).
     poses : list of ScenePose
+        What moved in each frame.
     renderer : SceneRenderer
+        The renderer (gives the exact flow between any two poses).
+    labels : list of ndarray, each (rows, cols) int8
+        Which layer each pixel shows in each frame (``LABEL_*``).
     """
 
     video: np.ndarray
@@ -562,6 +629,7 @@ class SimulatedClip:
     axis_xy: np.ndarray
     mask: np.ndarray
     nu: np.ndarray
+    nu_deformation: np.ndarray
     stimulus_mm: np.ndarray
     compression_mm: np.ndarray
     fps: float
@@ -585,7 +653,7 @@ class SimulatedClip:
         return out
 
 
-def _check_positive_int(name: str, value: object, minimum: int) -> int:
+def _check_int_at_least(name: str, value: object, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
@@ -617,6 +685,9 @@ def render_clip(
     block stays put); with one, it is the travel of a drive that pushes
     the jaws through a spring of that stiffness, and the object takes
     only its share (a stiff foam deflects far less than a soft one).
+    The compression is symmetric: each jaw face moves by half of it, so a
+    peak edge deflection of ``e`` px needs ``A = 2 e / px_per_mm`` mm (set
+    ``px_per_mm`` to fix the scale).
 
     Parameters
     ----------
@@ -663,7 +734,7 @@ def render_clip(
         raise ValueError(f"amplitude must be a finite number >= 0 mm, got {amplitude_mm}")
     if not (math.isfinite(period_frames) and period_frames >= 2):
         raise ValueError(f"period must be at least 2 frames, got {period_frames}")
-    n_frames = _check_positive_int("n_frames", n_frames, 2)
+    n_frames = _check_int_at_least("n_frames", n_frames, 2)
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be > 0, got {fps}")
     if not (math.isfinite(max_force_n) and max_force_n > 0):
@@ -676,7 +747,7 @@ def render_clip(
     unknown = sorted(set(scene) - known)
     if unknown:
         raise ValueError(f"unknown scene parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-    config = SceneConfig(size=tuple(size), noise_sigma=noise_sigma, seed=seed, tilt_deg=tilt_deg, **scene)
+    config = SceneConfig(size=tuple(int(v) for v in size), noise_sigma=noise_sigma, seed=seed, tilt_deg=tilt_deg, **scene)
     world = World(spec, fill_index=fill_index)
     renderer = SceneRenderer(spec, config)
     noise_rng = np.random.default_rng([seed, 1])
@@ -687,6 +758,7 @@ def render_clip(
     video = np.empty((n_frames, config.size[1], config.size[0]), dtype=np.float32)
     poses: list[ScenePose] = []
     labels: list[np.ndarray] = []
+    mask = np.ones(renderer.shape, dtype=bool)
     contact = spec.rest_width_mm
     for i in range(n_frames):
         t = i / fps
@@ -701,17 +773,25 @@ def render_clip(
         video[i] = renderer.finish(image, pose, noise_rng)
         poses.append(pose)
         labels.append(frame_labels)
+        mask &= frame_labels == LABEL_OBJECT
 
-    mask = np.logical_and.reduce([lab == LABEL_OBJECT for lab in labels])
-    nu = np.array(
-        [flow_nu(renderer.object_flow(poses[i], poses[i + 1], mask), None, renderer.axis) for i in range(n_frames - 1)]
-    )
+    _log.debug("rendered %d frames of %s, %dx%d px, %.3f px/mm, %d mask px", n_frames, spec.name,
+               *config.size, renderer.px_per_mm, int(mask.sum()))
+    mask_dx, mask_dy = renderer._dx[mask], renderer._dy[mask]
+    nu = np.empty(n_frames - 1)
+    nu_deformation = np.empty(n_frames - 1)
+    for i in range(n_frames - 1):
+        deformation = renderer._object_flow_at(poses[i], poses[i + 1], mask_dx, mask_dy, False)
+        nu_deformation[i] = flow_nu(deformation, None, renderer.axis)
+        deformation += np.subtract(poses[i + 1].jitter_xy, poses[i].jitter_xy)
+        nu[i] = flow_nu(deformation, None, renderer.axis)
     return SimulatedClip(
         video=video,
         center_xy=renderer.center.copy(),
         axis_xy=renderer.axis.copy(),
         mask=mask,
         nu=nu,
+        nu_deformation=nu_deformation,
         stimulus_mm=stimulus,
         compression_mm=compression,
         fps=float(fps),

@@ -140,6 +140,10 @@ class World:
         ks = series_stiffness_n_per_mm
         if ks is None:
             return drive_opening_mm, self.elastic_force_n(rest - drive_opening_mm)
+        if self.spec.stiffness_exponent == 1.0:  # two springs in series: closed form
+            k = self.stiffness_n_per_mm
+            jaw = (ks * drive_opening_mm + k * rest) / (ks + k)
+            return jaw, ks * (jaw - drive_opening_mm)
         lo, hi = drive_opening_mm, rest  # spring force rises with the jaw opening, object force falls
         for _ in range(_BISECTION_STEPS):
             mid = 0.5 * (lo + hi)

@@ -4,9 +4,10 @@ For every pixel the flow ``(u, v)`` solves the Gaussian-weighted
 least-squares brightness-constancy system ``S [du, dv] = -b`` with the
 structure tensor ``S = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` and
 ``b = G_sigma * [Ix It, Iy It]``, iterated with the second frame warped by
-the current flow, coarse to fine on an image pyramid.  The gradients are the
-mean of both frames' (the first and the warped second), which converges in
-fewer iterations than the first frame's alone.  Everything is
+the current flow, coarse to fine on an image pyramid.  The gradients (and
+the tensor) are the mean of both frames' (the first and the warped second),
+recomputed at every iteration, which converges in fewer iterations than the
+first frame's alone.  Everything is
 vectorised with OpenCV primitives (``GaussianBlur``, ``Scharr``, ``remap``,
 ``pyrDown``).
 
@@ -34,7 +35,8 @@ def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    size = 2 * int(np.ceil(3.0 * sigma)) + 1  # +-3 sigma (OpenCV's own default reaches +-4 sigma)
+    return cv2.GaussianBlur(image, (size, size), sigma, borderType=cv2.BORDER_REPLICATE)
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -79,7 +81,7 @@ def lucas_kanade_pair(
     *,
     sigma: float = 8.0,
     levels: int = 4,
-    iterations: int = 2,
+    iterations: int = 5,
     min_eigenvalue: float = 1e-3,
     regularization: float = 1e-3,
     max_step: float = 1.0,

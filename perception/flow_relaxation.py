@@ -294,7 +294,9 @@ def relax(
     params = params or RelaxationParams()
     m = len(first)
     if m < 2 or len(second) < 1:
-        raise InputError(f"relaxation flow: need >= 2 features in frame 1 and >= 1 in frame 2, got {m} and {len(second)}")
+        raise InputError(
+            f"relaxation flow: need >= 2 features in frame 1 and >= 1 in frame 2, got {m} and {len(second)}"
+        )
     f = np.zeros((m, 2)) if init_xy is None else np.array(init_xy, dtype=np.float64).reshape(m, 2)
     f[~np.isfinite(f)] = 0.0
     x = first.points_xy

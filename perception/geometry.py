@@ -212,7 +212,7 @@ def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, prior_weight: fl
     weights = np.concatenate([strength, [prior_weight * total] * 2])
     p0 = least_squares_focus(points, direction, weights)
     a, b = affine_fit(phase_aligned(amplitude, mask), mask)
-    pull = 1e-2 * float(np.sum(a * a))
+    pull = 1e-6 * float(np.sum(a * a))
     lhs = a.T @ a + pull * np.eye(2)
     return np.linalg.solve(lhs, -a.T @ b + pull * p0)
 

@@ -257,10 +257,35 @@ def matched_filter(
     freq_n, freq_r = _frequency_grid(x.shape)
     h_n = harmonic_response(freq_n, period, settings)
     plane = np.empty(freq_r.shape, np.float32)
+    r_max = float(freq_r.max())
     for i, (f, h) in enumerate(zip(freq_n, h_n)):
-        spectrum[i] *= filter_plane(f, float(h), freq_r, settings, out=plane)
+        constant = _constant_plane(abs(float(f)), float(h), r_max, settings)
+        if constant is None:
+            spectrum[i] *= filter_plane(f, float(h), freq_r, settings, out=plane)
+        elif constant == 0.0:
+            spectrum[i] = 0.0
+        elif constant != 1.0:
+            spectrum[i] *= np.float32(constant)
     log.debug("matched filter: %s frames, T=%.3f, G=%.3g", x.shape[0], period, settings.gain)
     return scipy.fft.irfftn(spectrum, s=x.shape, axes=(0, 1, 2), workers=-1, overwrite_x=True)
+
+
+_NEGLIGIBLE = 1e-7
+
+
+def _constant_plane(w: float, h_n: float, r_max: float, settings: FilterSettings) -> float | None:
+    """H on a plane where H_low (and H_high) are negligible everywhere, else None.
+
+    Far from ``w_n = 0`` the H_low cone does not reach any spatial frequency
+    of the grid, so without H_high the plane is the constant ``G H_n``.
+    """
+    if settings.v_max_px_per_frame is not None:
+        return None
+    reach = w - settings.v_min_px_per_frame * r_max
+    if reach <= 0 or float(rolloff(reach, settings.bw_rolloff, settings.shape, settings.butterworth_order)) > _NEGLIGIBLE:
+        return None
+    value = settings.gain * h_n
+    return 0.0 if value < _NEGLIGIBLE else value
 
 
 def _with_gain(settings: FilterSettings, gain: float) -> FilterSettings:

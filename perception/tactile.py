@@ -44,6 +44,7 @@ __all__ = [
     "fill_bad_forcels",
     "HoleCandidate",
     "HoleEstimate",
+    "scale_image",
     "find_hole",
     "TrackPoint",
     "HoleTracker",
@@ -149,15 +150,18 @@ class ForcelCalibration:
     loads : ndarray, shape (K,)
         The known loads, increasing.
     readings : ndarray, shape (K, rows, cols)
-        Monotone (non-decreasing, then made strictly increasing) readings
-        per forcel at those loads.
+        Monotone (made strictly increasing) readings per forcel at those loads.
     bad_mask : ndarray, shape (rows, cols), bool
         Dead or stuck forcels (their loads are filled from neighbours).
+    coefficients : ndarray, shape (4, K-1, rows, cols)
+        Per forcel and interval, the cubic of the monotone (PCHIP) inverse
+        ``load(r) = c0 d^3 + c1 d^2 + c2 d + c3`` with ``d = r - readings[k]``.
     """
 
     loads: np.ndarray
     readings: np.ndarray
     bad_mask: np.ndarray
+    coefficients: np.ndarray
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -185,11 +189,13 @@ class ForcelCalibration:
         reading = _as_image(reading, "ForcelCalibration.to_load")
         if reading.shape != self.shape:
             raise InputError(f"ForcelCalibration.to_load: image shape {reading.shape}, calibration {self.shape}")
-        out = np.full(self.shape, np.nan)
-        for r, c in np.argwhere(~self.bad_mask):
-            xs = self.readings[:, r, c]
-            value = np.clip(reading[r, c], xs[0], xs[-1])
-            out[r, c] = float(PchipInterpolator(xs, self.loads)(value))
+        knots = self.readings
+        value = np.clip(reading, knots[0], knots[-1])
+        k = np.clip(np.sum(knots <= value[None], axis=0) - 1, 0, knots.shape[0] - 2)
+        d = value - np.take_along_axis(knots, k[None], axis=0)[0]
+        c = np.take_along_axis(self.coefficients, np.broadcast_to(k, (4, 1) + k.shape), axis=1)[:, 0]
+        out = ((c[0] * d + c[1]) * d + c[2]) * d + c[3]
+        out[self.bad_mask] = np.nan
         if fill_bad:
             out = fill_bad_forcels(out, self.bad_mask)
         return out.astype(np.float32)
@@ -231,7 +237,11 @@ def fit_calibration(
     n_fixed = int(np.sum(np.any(np.diff(readings, axis=0) < 0, axis=0) & ~bad))
     if n_fixed:
         logger.debug("calibration: %d forcels had non-monotone readings (noise); made monotone", n_fixed)
-    return ForcelCalibration(loads=loads, readings=monotone, bad_mask=bad)
+    coefficients = np.zeros((4, loads.size - 1) + readings.shape[1:])
+    for r, c in np.ndindex(*readings.shape[1:]):
+        if not bad[r, c]:
+            coefficients[:, :, r, c] = PchipInterpolator(monotone[:, r, c], loads).c
+    return ForcelCalibration(loads=loads, readings=monotone, bad_mask=bad, coefficients=coefficients)
 
 
 # --------------------------------------------------------------------------- hole finder
@@ -484,6 +494,7 @@ class HoleTracker:
         self._velocity = np.zeros(2)
         self._length = 0
         self._confidence_sum = 0.0
+        self._found = 0
 
     def predicted(self) -> np.ndarray:
         """Extrapolated hole centre for the next frame, (x, y); NaN before the first estimate."""
@@ -517,6 +528,7 @@ class HoleTracker:
             return TrackPoint(meas.centre_xy, meas.centre_xy, pred, meas.confidence)
         if meas.found:
             self._confidence_sum += meas.confidence
+            self._found += 1
         if not has_pred:
             if meas.found:
                 self._position = meas.centre_xy.copy()
@@ -531,7 +543,7 @@ class HoleTracker:
             self._position = meas.centre_xy.copy()
         else:
             w_pred = self.prediction_weight * min(1.0, (self._length - 1) / (self.warmup - 1))
-            w_meas = meas.confidence / (self._confidence_sum / (self._length + 1))
+            w_meas = meas.confidence / (self._confidence_sum / self._found)
             alpha = w_meas / (w_meas + w_pred)
             innovation = meas.centre_xy - pred
             self._position = pred + alpha * innovation

@@ -91,7 +91,7 @@ class TrialJob:
 
     trial_id: str
     video: str
-    period_frames: float
+    period_frames: float | None
     settings: object
     center_xy: tuple[float, float] | None = None
     axis_xy: tuple[float, float] | None = None
@@ -127,12 +127,20 @@ def analyze_trial(job: TrialJob) -> dict:
         summary, or the message of the input error that stopped it.
     """
     from palpate.perception.pipeline import analyze_video
+    from palpate.policy.dataset import read_probe_window
     from palpate.sensing.errors import SourceError
     from palpate.sensing.video_file import read_video
 
     try:
-        video, _ = read_video(job.video)
-        result = analyze_video(video, job.period_frames, job.settings, center_xy=job.center_xy,
+        gain = None
+        period = job.period_frames
+        if Path(job.video).is_dir():  # a probe run: its last accepted window, at that window's gain
+            window = read_probe_window(job.video)
+            video, gain = window.frames, window.gain
+            period = period if period is not None else window.period_frames
+        else:
+            video, _ = read_video(job.video)
+        result = analyze_video(video, period, job.settings, gain=gain, center_xy=job.center_xy,
                                axis_xy=job.axis_xy, roi=job.roi)
     except (ValueError, SourceError) as exc:
         return {"summary": None, "error": f"{exc.__class__.__name__}: {exc}"}
@@ -234,8 +242,6 @@ def _run_local(jobs: Sequence[TrialJob], workers: int) -> Iterator[tuple[TrialJo
 def _run_dask(jobs: Sequence[TrialJob], scheduler: str, timeout_s: float) -> Iterator[tuple[TrialJob, dict]]:
     from distributed import Client, as_completed
 
-    if not scheduler.startswith(("tcp://", "tls://", "inproc://")):
-        raise ValueError(f"--scheduler {scheduler!r}: expected an address like tcp://host:8786")
     try:
         client = Client(scheduler, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as exc:
@@ -243,7 +249,7 @@ def _run_dask(jobs: Sequence[TrialJob], scheduler: str, timeout_s: float) -> Ite
     try:
         futures = {client.submit(analyze_trial, job, key=f"palpate-trial-{i}-{job.trial_id}", pure=False): job
                    for i, job in enumerate(jobs)}
-        for future in as_completed(list(futures)):
+        for future in as_completed(list(futures), loop=client.loop):
             yield futures[future], future.result()
     finally:
         client.close()
@@ -299,6 +305,8 @@ def run_batch(
     from palpate.perception.classification import palpate_version
     from palpate.perception.pipeline import AnalysisSettings
 
+    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://")):
+        raise ValueError(f"--scheduler {scheduler!r}: expected an address like tcp://host:8786")
     root = Path(root)
     trials = discover_trials(root)
     table = Path(table) if table is not None else root / "table.csv"
@@ -328,8 +336,9 @@ def run_batch(
         for job, outcome in runner:
             part = {"version": _PART_VERSION, "trial_id": job.trial_id, "fingerprint": fingerprints[job.trial_id],
                     **outcome}
-            _atomic_write(_part_path(parts, job.trial_id), json.dumps(part, sort_keys=True))
-            results[job.trial_id] = part
+            text = json.dumps(part)
+            _atomic_write(_part_path(parts, job.trial_id), text)
+            results[job.trial_id] = json.loads(text)  # exactly what a later run reads back
             done += 1
             if progress:
                 progress(done, total, job.trial_id, "failed" if outcome["error"] else "done")

@@ -1,39 +1,58 @@
-"""``palpate demo``: the embedded default run.
+"""``palpate demo``: the embedded default run -- ``palpate probe`` on the mock rig.
 
-Until the probing loop exists this simulates the default object (the
-paper's stiff, low-texture foam F2, squeezed by 0.3 mm every 16 frames
-for 243 frames at 640x480, 60 fps) into a temporary folder and prints
-what it made.
+Probes three simulated objects with the shipped mock rig (simulated
+gripper, synthetic camera, simulated clock) so the three kinds of answer
+show side by side: the soft foam F1, the rigid block and the fragile paper
+cup C1.  Each run prints its live lines and its grasp decision; the full
+results and run folders go to ``--out`` (default: a new temporary folder).
+Exit code 0 when every probe ran to a conclusion (no fault).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import tempfile
 from pathlib import Path
 
-from palpate.policy import cmd_simulate
+from palpate.policy.cmd_probe import live_line
+from palpate.policy.probe import run_probe
+from palpate.policy.records import RunWriter, to_json
+from palpate.policy.rig import build_rig, load_rig_config
 
-HELP = "run the embedded default: simulate a squeeze of foam F2 and print what was made"
+HELP = "run the embedded default: probe a soft, a rigid and a fragile object on the mock rig"
+
+DEMO_OBJECTS = ("F1", "RIGID", "C1")
+CONCLUSIONS = ("enough", "rigid", "fragile")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="output folder (default: a new temporary folder)")
-    parser.add_argument("--frames", type=int, default=243, help="number of frames (default 243)")
-    parser.add_argument("--size", type=cmd_simulate.parse_size, default=(640, 480), metavar="WxH",
-                        help="frame size (default 640x480)")
+                        help="parent folder of the run folders (default: a new temporary folder)")
+    parser.add_argument("--objects", nargs="+", default=list(DEMO_OBJECTS), metavar="NAME",
+                        help=f"catalogue objects to probe (default: {' '.join(DEMO_OBJECTS)})")
 
 
 def run(args: argparse.Namespace) -> int:
-    out = args.out or Path(tempfile.mkdtemp(prefix="palpate-demo-")) / "F2"
-    sim_args = argparse.Namespace(
-        object="F2", amplitude_mm=0.3, period_frames=16.0, frames=args.frames, out=out, fill=None,
-        noise=2.0, seed=0, size=args.size, fps=60.0, tilt_deg=0.0, distractor_period=None,
-        drive_stiffness=None, overwrite=False,
-    )
-    meta = cmd_simulate.simulate(sim_args)
-    print("palpate demo: simulated the default object (the probing loop is not wired in yet)")
-    for line in cmd_simulate.describe(meta):
+    out = args.out or Path(tempfile.mkdtemp(prefix="palpate-demo-"))
+    if not (getattr(args, "verbose", False) or getattr(args, "debug", False)):
+        logging.getLogger("palpate.perception").setLevel(logging.ERROR)
+    configs = [load_rig_config(overrides=[f"camera.synthetic.object={name}"]) for name in args.objects]
+    print("palpate demo: `palpate probe` on the mock rig (simulated gripper, camera and clock)")
+    for line in configs[0].limits.describe():
         print(line)
-    return 0
+    summary = {}
+    for name, cfg in zip(args.objects, configs):
+        print(f"\n== {name}: {cfg.camera.synthetic.object} on rig {cfg.name}", flush=True)
+        rig = build_rig(cfg)
+        writer = RunWriter(out, f"demo-{name}")
+        result = run_probe(rig, writer=writer, on_window=live_line)
+        (writer.path / "result.json").write_text(json.dumps(to_json(result.to_dict()), indent=2) + "\n")
+        decision = result.decision or {}
+        print(f"status {result.status}: {result.reason}")
+        print(f"decision: {decision.get('category')}, graspable {decision.get('graspable')}: {decision.get('reason')}")
+        print(f"run folder: {writer.path}")
+        summary[name] = {"status": result.status, "decision": decision}
+    print("\n" + json.dumps(to_json(summary), indent=2))
+    return 0 if all(s["status"] in CONCLUSIONS for s in summary.values()) else 1

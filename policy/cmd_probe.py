@@ -79,7 +79,8 @@ def _fmt(value: Any, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
-def _live_line(line: dict[str, Any]) -> None:
+def live_line(line: dict[str, Any]) -> None:
+    """Print one window as a line: A, G, E, SNR, nu and the action taken."""
     print(
         f"window {line['window']}: A={line['amplitude_mm']:.2f} mm G={line['gain']:g} "
         f"E={_fmt(line['energy'], '.3g')} SNR={_fmt(line['snr'], '.3g')} nu={_fmt(line['nu'], '.3f')} "
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"run folder: {writer.path}", flush=True)
     stop = StopRequest()
     with graded_sigint(stop):
-        result = run_probe(rig, writer=writer, stop=stop, on_window=_live_line, model=model)
+        result = run_probe(rig, writer=writer, stop=stop, on_window=live_line, model=model)
     out = result.to_dict()
     code = result.exit_code
     if args.dry_run:

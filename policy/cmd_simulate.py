@@ -5,7 +5,8 @@ Writes, into a new folder ``--out``:
 - ``video.mkv``: grey frames, FFV1 (lossless; OpenCV reads them back bit-exactly),
 - ``truth.npz``: ``flow`` (n-1, rows, cols, 2) float32 px/frame ([..., 0] = u
   = +x, [..., 1] = v = +y), ``center_xy`` (2,), ``axis_xy`` (2,), ``mask``
-  (rows, cols) bool, ``nu`` (n-1,), ``stimulus_mm`` (n,), ``compression_mm``
+  (rows, cols) bool, ``nu`` (n-1,), ``nu_deformation`` (n-1,; jitter left
+  out), ``stimulus_mm`` (n,), ``compression_mm``
   (n,), ``jitter_xy`` (n, 2), ``fps``, ``period_frames``, ``px_per_mm``,
   ``bulge_ratio``,
 - ``meta.yaml``: what was simulated, with which parameters.
@@ -119,6 +120,7 @@ def write_truth(path: Path, clip: SimulatedClip) -> float:
         "axis_xy": clip.axis_xy,
         "mask": clip.mask,
         "nu": clip.nu,
+        "nu_deformation": clip.nu_deformation,
         "stimulus_mm": clip.stimulus_mm,
         "compression_mm": clip.compression_mm,
         "jitter_xy": np.array([pose.jitter_xy for pose in clip.poses]),

@@ -4,7 +4,10 @@
 (10 objects, one sample per trial) with grouped cross-validation by trial
 and prints the accuracy per class; ``palpate tactile hole-demo`` slides a
 holed plate over a simulated 10x10 pad with a dead forcel and prints how
-well the hole is located and tracked, with and without prediction.
+well the hole is located and tracked, with and without prediction;
+``palpate tactile cooperative [--no-camera] [--no-touch]`` runs the probe
+as cooperating schemas on the mock rig and prints what each schema did.
+Exit codes of ``cooperative`` are the probe's (``palpate.policy.probe.EXIT_CODES``).
 """
 
 from __future__ import annotations
@@ -20,9 +23,12 @@ import numpy as np
 from palpate.mocks.tactile_pad import PadConfig, SlidingPlateSource, TactilePad
 from palpate.perception.classification import CrossValidationReport, TrainingSettings, cross_validate
 from palpate.perception.tactile import HoleTracker, fit_calibration, grasp_feature_names, grasp_features
+from palpate.policy.probe import EXIT_CODES
+from palpate.policy.rig import load_rig_config
+from palpate.policy.schemas import mock_resources, run_program
 from palpate.sensing.icub_grasp import GraspTrial, load_grasp_dataset
 
-HELP = "touch: classify the iCub grasp dataset, or run the tactile hole-finder demo"
+HELP = "touch: iCub grasp classification, the tactile hole-finder demo, cooperative schemas on the mock rig"
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     demo.add_argument("--radius", type=float, default=2.0, help="hole radius, forcels (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=3)
     demo.add_argument("--figure", type=Path, default=None, help="save a PNG of the track (like seed 001 Fig. 5)")
+    coop = sub.add_parser("cooperative", help="the probe as cooperating schemas on the mock rig")
+    coop.add_argument("--rig", type=Path, default=None, help="mock rig config (default: the shipped mock rig)")
+    coop.add_argument("--object", default=None, help="simulated object (default: the rig's)")
+    coop.add_argument("--no-camera", action="store_true", help="a rig without cameras (touch only)")
+    coop.add_argument("--no-touch", action="store_true", help="a rig without a tactile pad (vision and effort)")
+    coop.add_argument("--json", action="store_true", help="print the events and the decision as JSON")
 
 
 def trial_features(trials: list[GraspTrial], *, relative: bool) -> np.ndarray:
@@ -114,7 +126,8 @@ def _run_hole_demo(args: argparse.Namespace) -> int:
         tracks[predict] = np.array([tracker.update(image).centre_xy for image in images])
     errors = {k: np.hypot(*(v - truth).T) for k, v in tracks.items()}
     print(f"simulated 10x10 pad, read noise {args.noise:g} counts, bad forcels found (row, col): {bad}")
-    print(f"hole radius {args.radius:g} forcels, {args.frames} frames sliding from {truth[0].round(2)} to {truth[-1].round(2)}")
+    print(f"hole radius {args.radius:g} forcels, {args.frames} frames sliding "
+          f"from {truth[0].round(2)} to {truth[-1].round(2)}")
     print(f"{'':<28}{'mean':>8}{'max':>8}  (error, forcels)")
     print(f"{'each frame on its own':<28}{errors[False].mean():>8.3f}{errors[False].max():>8.3f}")
     print(f"{'with prediction':<28}{errors[True].mean():>8.3f}{errors[True].max():>8.3f}")
@@ -145,7 +158,29 @@ def _plot_track(path: Path, truth: np.ndarray, tracks: dict[bool, np.ndarray]) -
     plt.close(fig)
 
 
+def _run_cooperative(args: argparse.Namespace) -> int:
+    overrides = [] if args.object is None else [f"camera.synthetic.object={args.object}"]
+    cfg = load_rig_config(args.rig, overrides)
+    res = mock_resources(cfg, vision=not args.no_camera, touch=not args.no_touch)
+    result = run_program(res)
+    if args.json:
+        events = [{"schema": e.schema, "state": e.state, "detail": e.detail, "t": e.t} for e in result.events]
+        print(json.dumps({"status": result.status, "reason": result.reason, "events": events,
+                          "decision": result.decision, "safe_state": result.safe_state}, indent=2))
+    else:
+        for e in result.events:
+            print(f"{e.t:8.2f} s  {e.schema:<22}{e.state:<10}{e.detail}")
+        print(f"status: {result.status}: {result.reason}")
+        if result.decision is not None:
+            d = result.decision
+            print(f"decision: {'grasp' if d['graspable'] else 'do not grasp'} ({d['category']}), "
+                  f"senses {', '.join(d['senses'])}, force from {d['force_from']}")
+    return EXIT_CODES.get(result.status, 1)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.tactile_command == "icub":
         return _run_icub(args)
+    if args.tactile_command == "cooperative":
+        return _run_cooperative(args)
     return _run_hole_demo(args)

@@ -3,13 +3,13 @@
 Each statistic (nu, the normalized flow components, ...) gets its own
 scalar Kalman filter (filterpy's ``predict``/``update``) with a random-walk
 model: the material does not change between windows, so the process noise
-is small and the estimate tightens as windows agree.  The measurement
-variance is the larger of ``measurement_noise`` and the sample variance of
-the windows seen so far, so windows that disagree widen the reported
-uncertainty instead of being averaged into false confidence.  The tracker is
-converged once at least ``min_windows`` windows were fed, the newest
-window moved no estimate by more than ``tolerance`` and every estimate's
-standard deviation is below ``tolerance``.
+is small and the estimate tightens as windows agree.  The reported
+standard deviation is the larger of the filter's and the standard error of
+the windows' scatter, so windows that disagree widen the uncertainty
+instead of being averaged into false confidence.  The tracker is converged
+once at least ``min_windows`` windows were fed, the newest window differed
+from the estimate before it (the innovation) by less than ``tolerance``,
+and every standard deviation is below ``tolerance``.
 """
 
 from __future__ import annotations
@@ -78,16 +78,20 @@ class StatisticsTracker:
                 self._x[name], self._p[name], self._n[name] = z, s.measurement_noise, 1
                 self._last_change[name] = math.inf
                 continue
-            noise = max(s.measurement_noise, float(np.var(history, ddof=1)))
             x, p = predict(self._x[name], self._p[name], 1.0, s.process_noise)
-            x, p = update(x, p, z, noise)
-            self._last_change[name] = abs(float(x) - self._x[name])
+            self._last_change[name] = abs(z - float(x))
+            x, p = update(x, p, z, s.measurement_noise)
             self._x[name], self._p[name] = float(x), float(p)
             self._n[name] += 1
 
+    def _std(self, name: str) -> float:
+        history = self._history[name]
+        scatter = float(np.var(history, ddof=1)) / len(history) if len(history) > 1 else 0.0
+        return math.sqrt(max(self._p[name], scatter))
+
     def estimates(self) -> dict[str, Estimate]:
-        """The current estimate of every statistic fed so far."""
-        return {n: Estimate(self._x[n], math.sqrt(self._p[n]), self._n[n]) for n in self.names if n in self._x}
+        """The current estimate of every statistic fed so far (std: see the module docstring)."""
+        return {n: Estimate(self._x[n], self._std(n), self._n[n]) for n in self.names if n in self._x}
 
     @property
     def converged(self) -> bool:
@@ -95,6 +99,4 @@ class StatisticsTracker:
         s = self.settings
         if self.windows < s.min_windows:
             return False
-        return all(
-            self._last_change[n] < s.tolerance and math.sqrt(self._p[n]) < s.tolerance for n in self.names
-        )
+        return all(self._last_change[n] < s.tolerance and self._std(n) < s.tolerance for n in self.names)

@@ -18,8 +18,8 @@ folders such as batch results are ignored) holding one video and a
 
     object: C2              # class label (required)
     trial: 1                # repetition / session: the cross-validation group (required)
-    period_frames: 15.19    # stimulus period in frames (required)
-    fps: 60.0               # frame rate in Hz (required)
+    period_frames: 15.19    # stimulus period in frames (required, except for probe runs)
+    fps: 60.0               # frame rate in Hz (required, except for probe runs)
     fill_index: 3           # containers: fill level 0 (empty) .. ; omit for non-containers
     fill_ml: 282.0          # optional, liquid volume
     video: video.avi        # optional when the folder holds exactly one video
@@ -31,9 +31,11 @@ folders such as batch results are ignored) holding one video and a
       axis_xy: [0.0, 1.0]         # a
       roi_xywh: [250, 160, 140, 160]
 
-A run folder written by ``palpate probe`` is a trial too when a
-``labels.yaml`` is added to it; the video is the run's recorded video
-(``video:`` names it when the run holds several).
+A run folder written by ``palpate probe`` (``records.jsonl`` and
+``window_NNN.npz``, see :mod:`palpate.policy.records`) is a trial too when
+a ``labels.yaml`` is added to it; ``period_frames``, ``fps`` and ``video``
+may then be left out: the frames, period and gain are those of the run's
+last accepted window (:func:`read_probe_window`).
 
 :func:`generate_dataset` builds the paper's Sect. VI-B design from the
 simulator; it writes each video first and ``labels.yaml`` last (atomically),
@@ -57,6 +59,7 @@ import numpy as np
 import yaml
 
 from palpate.policy.config import ConfigError, load_config, to_plain
+from palpate.policy.records import RECORDS_FILE, read_run
 
 __all__ = [
     "LABELS_FILE",
@@ -69,6 +72,8 @@ __all__ = [
     "Trial",
     "GenerationSettings",
     "discover_trials",
+    "load_trial",
+    "read_probe_window",
     "load_labels",
     "write_labels",
     "generate_dataset",
@@ -161,8 +166,8 @@ class TrialLabels:
 
     object: str
     trial: int
-    period_frames: float = field(metadata={"gt": 2})
-    fps: float = field(metadata={"gt": 0})
+    period_frames: float | None = field(default=None, metadata={"gt": 2})
+    fps: float | None = field(default=None, metadata={"gt": 0})
     fill_index: int | None = field(default=None, metadata={"ge": 0})
     fill_ml: float | None = field(default=None, metadata={"ge": 0})
     video: str | None = None
@@ -190,6 +195,7 @@ class Trial:
         Folder relative to the dataset root, with ``/`` separators.
     folder : Path
     video : Path
+        The video file, or the run folder itself for a probe run.
     labels : TrialLabels
     """
 
@@ -197,6 +203,11 @@ class Trial:
     folder: Path
     video: Path
     labels: TrialLabels
+
+    @property
+    def is_probe_run(self) -> bool:
+        """Whether the trial is a ``palpate probe`` run folder."""
+        return self.video.is_dir()
 
 
 def load_labels(path: Path) -> TrialLabels:
@@ -241,6 +252,10 @@ def _videos_in(folder: Path) -> list[Path]:
 
 
 def _trial_video(folder: Path, labels: TrialLabels, labels_path: Path) -> Path:
+    if (folder / RECORDS_FILE).is_file() and labels.video is None:
+        return folder
+    if labels.period_frames is None or labels.fps is None:
+        raise ConfigError(f"{labels_path}: period_frames and fps are required for a video trial")
     if labels.video is not None:
         video = (folder / labels.video).resolve()
         if not video.is_file():
@@ -253,6 +268,23 @@ def _trial_video(folder: Path, labels: TrialLabels, labels_path: Path) -> Path:
         names = ", ".join(v.name for v in videos)
         raise ConfigError(f"{labels_path}: several videos in {folder} ({names}); name one with `video:`")
     return videos[0]
+
+
+def load_trial(folder: str | os.PathLike, root: str | os.PathLike | None = None) -> Trial:
+    """The trial in ``folder`` (its id is the path relative to ``root``, default the folder name).
+
+    Raises
+    ------
+    ConfigError
+        Missing or invalid ``labels.yaml``, no video or several.
+    """
+    folder = Path(folder)
+    labels_path = folder / LABELS_FILE
+    if not labels_path.is_file():
+        raise ConfigError(f"{folder}: no {LABELS_FILE}")
+    labels = load_labels(labels_path)
+    trial_id = folder.relative_to(root).as_posix() if root is not None else folder.name
+    return Trial(trial_id, folder, _trial_video(folder, labels, labels_path), labels)
 
 
 def discover_trials(root: str | os.PathLike) -> list[Trial]:
@@ -282,14 +314,13 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
             continue
         labels_path = folder / LABELS_FILE
         if not labels_path.is_file():
-            if _videos_in(folder):
+            if _videos_in(folder) or (folder / RECORDS_FILE).is_file():
                 unlabelled.append(folder.relative_to(root).as_posix())
             continue
-        labels = load_labels(labels_path)
-        trials.append(Trial(folder.relative_to(root).as_posix(), folder, _trial_video(folder, labels, labels_path), labels))
+        trials.append(load_trial(folder, root))
     if unlabelled:
         shown = ", ".join(unlabelled[:3]) + (" ..." if len(unlabelled) > 3 else "")
-        raise ValueError(f"{root}: {len(unlabelled)} folder(s) hold a video but no {LABELS_FILE}: {shown}")
+        raise ValueError(f"{root}: {len(unlabelled)} folder(s) hold a video or run but no {LABELS_FILE}: {shown}")
     if not trials:
         raise ValueError(f"{root}: no trials found (expected sub-folders with a video and {LABELS_FILE})")
     seen: dict[tuple, str] = {}
@@ -302,6 +333,63 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
             )
         seen[key] = t.trial_id
     return sorted(trials, key=lambda t: t.trial_id)
+
+
+@dataclass(frozen=True)
+class ProbeWindow:
+    """The window of a probe run used as its trial.
+
+    Attributes
+    ----------
+    frames : ndarray, shape (n, rows, cols), float32
+    period_frames : float
+    fps : float
+        From the frame timestamps, Hz.
+    gain : float or None
+        Motion gain of the window's last analysis.
+    summary : dict or None
+        That analysis' summary, as the run recorded it.
+    index : int
+        Window number.
+    """
+
+    frames: np.ndarray
+    period_frames: float
+    fps: float
+    gain: float | None
+    summary: dict | None
+    index: int
+
+
+def read_probe_window(run_dir: str | os.PathLike) -> ProbeWindow:
+    """The last accepted window of a ``palpate probe`` run (else its last recorded window).
+
+    Raises
+    ------
+    ValueError
+        Not a run folder, or no window with frames in it.
+    """
+    run = read_run(run_dir)
+    windows = [e for e in run.of("window") if e.get("file")]
+    if not windows:
+        raise ValueError(f"{run_dir}: the run recorded no window with frames")
+    accepted = [w for w in windows if w.get("trials") and w["trials"][-1].get("action") == "enough"]
+    chosen = (accepted or windows)[-1]
+    arrays = run.arrays(chosen["file"])
+    frames = np.asarray(arrays["frames"], dtype=np.float32)
+    t = np.asarray(arrays["frame_t"], dtype=float)
+    if frames.ndim != 3 or frames.shape[0] < 3 or t.size != frames.shape[0]:
+        raise ValueError(f"{run_dir}/{chosen['file']}: no usable frames (shape {frames.shape})")
+    fps = 1.0 / float(np.median(np.diff(t)))
+    last = chosen["trials"][-1] if chosen.get("trials") else {}
+    return ProbeWindow(
+        frames=frames,
+        period_frames=float(chosen["period_s"]) * fps,
+        fps=fps,
+        gain=last.get("gain"),
+        summary=last.get("analysis"),
+        index=int(chosen.get("index", -1)),
+    )
 
 
 # --------------------------------------------------------------------------- generation

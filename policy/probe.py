@@ -346,6 +346,8 @@ class _Probe:
             self._save_window(rec, trials=trials, stiffness=line["stiffness"])
             if self.on_window is not None:
                 self.on_window(line)
+            if step.action == "raise_amplitude" and self.accepted:
+                self._restart_statistics(index)
             if step.action == "enough":
                 self._accept(rec, analysis, stiffness)
                 if self.tracker.converged:
@@ -360,6 +362,14 @@ class _Probe:
             return "enough"
         res.reason = f"{cfg.probe.max_windows} windows used without enough periodic flow: rigid or not visible"
         return "rigid"
+
+    def _restart_statistics(self, index: int) -> None:
+        """Statistics belong to one stimulus: a new amplitude starts them (and the geometry) afresh."""
+        self._event("statistics_restarted", window=index, discarded=len(self.accepted))
+        self.accepted.clear()
+        self.geometry = None
+        self.tracker = StatisticsTracker(self.cfg.probe.convergence, TRACKED)
+        self.result.statistics = {}
 
     def _accept(self, rec: WindowRecording, analysis: Any, stiffness: Any) -> None:
         r = analysis.result

@@ -60,6 +60,9 @@ class Observation:
     null_energy : float
         E of the still reference window at the same gain, px^2/frame^2
         (0: no reference, the absolute thresholds alone decide).
+    periodic : bool
+        Perception's own verdict that the flow is periodic (it reports no
+        nu otherwise).
     """
 
     amplitude_mm: float
@@ -69,6 +72,7 @@ class Observation:
     flow_abs: float
     clip_fraction: float = 0.0
     null_energy: float = 0.0
+    periodic: bool = True
 
     @property
     def contrast(self) -> float:
@@ -135,7 +139,7 @@ class Ramp:
         return None
 
     def _visible(self, obs: Observation) -> bool:
-        return obs.snr >= self.settings.snr_threshold and obs.contrast >= self.settings.null_ratio
+        return obs.periodic and obs.snr >= self.settings.snr_threshold and obs.contrast >= self.settings.null_ratio
 
     def _enough(self, obs: Observation) -> bool:
         return self._visible(obs) and obs.energy >= self.settings.energy_threshold
@@ -150,7 +154,8 @@ class Ramp:
             )
         if any(math.isnan(v) for v in (obs.energy, obs.snr)):
             seen = f"E and SNR not measurable at A={obs.amplitude_mm:.3g} mm, G={obs.gain:.3g}"
-            obs = Observation(obs.amplitude_mm, obs.gain, 0.0, 0.0, obs.flow_abs, obs.clip_fraction, obs.null_energy)
+            obs = Observation(obs.amplitude_mm, obs.gain, 0.0, 0.0, obs.flow_abs, obs.clip_fraction,
+                              obs.null_energy, periodic=False)
         else:
             seen = (
                 f"E={obs.energy:.3g} ({obs.contrast:.3g} x still), SNR={obs.snr:.3g} "

@@ -396,4 +396,5 @@ def observation(rec: WindowRecording, analysis: WindowAnalysis, null_energy: flo
         flow_abs=float(r.abs_flow),
         clip_fraction=analysis.clip_fraction,
         null_energy=float(null_energy),
+        periodic=bool(r.periodic),
     )

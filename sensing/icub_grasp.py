@@ -184,7 +184,8 @@ def load_grasp_dataset(root: str | Path, *, include_unreliable: bool = False) ->
     if not trials:
         raise ValueError(f"iCub grasp dataset: no <object>_<trial>.txt files in {folder}")
     trials.sort(key=lambda t: (t.object_name, t.trial))
-    logger.info("iCub grasp: %d trials of %d objects from %s", len(trials), len({t.object_name for t in trials}), folder)
+    n_objects = len({t.object_name for t in trials})
+    logger.info("iCub grasp: %d trials of %d objects from %s", len(trials), n_objects, folder)
     return trials
 
 

@@ -20,6 +20,8 @@ from palpate.mocks.render import (
     affine_nu,
     bulge_model_nu,
     render_clip,
+    sample_spline,
+    sample_spline_grid,
 )
 from palpate.mocks.world import World
 from palpate.policy.catalogue import get_object
@@ -56,7 +58,7 @@ def pull_back_error(clip: SimulatedClip, k: int, label: int, later: int | None =
 @pytest.fixture(scope="module")
 def f1_clip() -> SimulatedClip:
     return render_clip(get_object("F1"), amplitude_mm=4.0, period_frames=12.5, n_frames=14, size=SMALL,
-                       texture_scale_px=3.0, **CLEAN)
+                       texture_scale_px=3.0, jaw_depth_mm=30.0, **CLEAN)  # jaws thick enough to erode
 
 
 def test_layout_and_truth_fields(f1_clip: SimulatedClip) -> None:
@@ -92,10 +94,17 @@ def test_sub_pixel_f2_like_clip() -> None:
     amplitude = 2 * 0.1 / px_per_mm  # each face moves A/2
     clip = render_clip(spec, amplitude_mm=amplitude, period_frames=16, n_frames=10, size=SMALL,
                        texture_contrast=2.0, px_per_mm=px_per_mm, noise_sigma=2.0, seed=3)
-    edge_travel = (clip.poses[0].jaw_half_px - min(p.jaw_half_px for p in clip.poses))
-    assert edge_travel == pytest.approx(0.1 * (1 - math.cos(2 * math.pi * 8 / 16)) / 2 * 1.0, rel=0.02)
+    edge_travel = clip.poses[0].jaw_half_px - min(p.jaw_half_px for p in clip.poses)
+    assert edge_travel == pytest.approx(0.1, rel=1e-6)  # frame 8 is the peak of the 16-frame cycle
     tex = clip.video[0][ndimage.binary_erosion(clip.mask, iterations=3)]
     assert 1.5 < tex.std() < 4.0  # texture std 2 plus noise 2
+    # the default jitter (0.05 px) is as large as this motion: it shifts nu, the deformation's nu is the model's
+    for k in range(9):
+        p0 = clip.poses[k]
+        centre = clip.center_xy + np.asarray(p0.jitter_xy)  # the grasp, centre included, is translated
+        model = bulge_model_nu(spec.bulge_ratio * p0.axial_scale / p0.lateral_scale, clip.mask, centre, clip.axis_xy)
+        assert clip.nu_deformation[k] == pytest.approx(model, abs=1e-9)
+    assert np.abs(clip.nu - clip.nu_deformation).max() > 0.02
     quiet = render_clip(spec, amplitude_mm=amplitude, period_frames=16, n_frames=10, size=SMALL,
                         texture_contrast=2.0, px_per_mm=px_per_mm, **CLEAN)
     for k, later in ((1, 2), (4, 5), (0, 8)):  # 0 -> 8: rest to peak compression
@@ -116,6 +125,7 @@ def test_truth_nu_matches_the_bulge_model(f1_clip: SimulatedClip) -> None:
         # and directly from the flow field
         v = f1_clip.flow[k][f1_clip.mask].astype(float)
         assert nu == pytest.approx(np.abs(v[:, 1]).sum() / np.hypot(v[:, 0], v[:, 1]).sum(), rel=1e-5)
+    np.testing.assert_array_equal(f1_clip.nu, f1_clip.nu_deformation)  # no jitter in this clip
     small_strain = bulge_model_nu(b, f1_clip.mask, f1_clip.center_xy, f1_clip.axis_xy)
     assert f1_clip.nu[0] == pytest.approx(small_strain, abs=2e-3)
 
@@ -133,6 +143,20 @@ def test_bulge_model_is_the_continuous_integral_over_a_rectangle(b: float) -> No
     # only the ratio of the rates matters
     assert affine_nu(-2.0, 2 * b, mask, np.array([200.0, 200.0]), np.array([0.0, 1.0])) == pytest.approx(
         bulge_model_nu(b, mask, np.array([200.0, 200.0]), np.array([0.0, 1.0])))
+
+
+def test_separable_sampling_equals_the_general_spline(rng: np.random.Generator) -> None:
+    coeffs = ndimage.spline_filter(rng.normal(size=(40, 50)).astype(np.float32), order=3, output=np.float32,
+                                   mode="mirror")
+    x = np.sort(rng.uniform(-3.0, 52.0, size=33))  # beyond both borders: mirror boundary
+    y = np.sort(rng.uniform(-3.0, 42.0, size=27))
+    general = sample_spline(coeffs, np.broadcast_to(x, (27, 33)), np.broadcast_to(y[:, None], (27, 33)))
+    np.testing.assert_allclose(sample_spline_grid(coeffs, x, y), general, atol=1e-5)
+    # at integer positions the spline interpolates the texture it was made from
+    texture = rng.normal(size=(20, 20))
+    c = ndimage.spline_filter(texture, order=3, mode="mirror")
+    np.testing.assert_allclose(sample_spline_grid(c, np.arange(3.0, 9.0), np.arange(2.0, 7.0)),
+                               texture[2:7, 3:9], atol=1e-5)
 
 
 def test_same_seed_same_video_other_seed_differs() -> None:
@@ -203,6 +227,8 @@ def test_noise_flicker_jitter_and_distractor() -> None:
         assert np.all(shaky.flow[k][shaky.labels[k] == LABEL_BACKGROUND] == 0)
     warped, plain = pull_back_error(shaky, 10, LABEL_OBJECT)
     assert warped < 0.02 * plain
+    # without a stimulus the object only translates: nu of the deformation is undefined, nu of the flow is not
+    assert np.all(np.isnan(shaky.nu_deformation)) and np.all(np.isfinite(shaky.nu))
     moving = render_clip(spec, amplitude_mm=0.0, period_frames=8, n_frames=12, size=SMALL,
                          distractor_period_frames=5.0, **CLEAN)
     xs = np.array([p.distractor_xy[0] for p in moving.poses])

@@ -37,3 +37,11 @@ def test_icub_missing_folder_is_one_line_error(capsys, tmp_path):
     assert main(["tactile", "icub", "--data", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err
     assert "is not a folder" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cooperative_touch_only_on_the_mock_rig(capsys):
+    assert main(["tactile", "cooperative", "--no-camera", "--object", "C1"]) == 5  # fragile
+    out = capsys.readouterr().out
+    assert re.search(r"probe_by_vision\s+skipped\s+no camera", out)
+    assert re.search(r"contact_by_touch\s+ran", out)
+    assert "decision: do not grasp (fragile), senses touch, force from touch" in out

@@ -103,3 +103,14 @@ def test_bad_updates_and_fills_are_refused() -> None:
         world.update(math.nan, 2.0)
     with pytest.raises(ValueError, match="fill levels 0..3"):
         World(get_object("C4"), fill_index=4)
+
+
+@pytest.mark.parametrize("name", ["F2", "B1"])  # linear (closed form) and nonlinear (bisection)
+def test_contact_through_a_series_spring_balances_forces(name: str) -> None:
+    world = World(get_object(name))
+    rest = world.rest_width_mm
+    jaw, force = world.contact_opening(rest - 3.0, 5.0)
+    assert rest - 3.0 < jaw < rest
+    assert force == pytest.approx(5.0 * (jaw - (rest - 3.0)), rel=1e-9)
+    assert force == pytest.approx(world.elastic_force_n(rest - jaw), rel=1e-6)
+    assert world.contact_opening(rest + 1.0, 5.0) == (rest + 1.0, 0.0)

@@ -69,7 +69,7 @@ probe:
     rest_effort_drop: 0.5
     peak_effort_drop: 0.3
   convergence:
-    tolerance: 0.02
+    tolerance: 0.04         # nu and normalized statistics agree within this between windows
     min_windows: 2
     process_noise: 1.0e-5
     measurement_noise: 2.5e-4
@@ -90,7 +90,7 @@ decision:
   fragile_margin: 0.5
 
 analysis:                    # palpate.perception.pipeline.AnalysisSettings
-  flow: lk
+  flow: dis
   n_harmonics: 2             # the raised cosine lives at the fundamental (and a little at 2/T) ...
   filter:
     max_harmonic: 2          # ... so aliased mains flicker at higher harmonics is not amplified

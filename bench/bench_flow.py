@@ -1,0 +1,81 @@
+"""Benchmark: palpate's Lucas-Kanade vs skimage.registration.optical_flow_ilk on the same pairs.
+
+Pairs: Sintel alley_1 frames 2->3 (real ground truth, from ../shared/data or
+$PALPATE_DATA) and a synthetic textured pair with a known smooth sub-pixel
+flow.  Prints time, speed ratio and end-point error side by side (DIS and
+Farneback for reference).
+
+    .venv/bin/python bench/bench_flow.py
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from skimage.registration import optical_flow_ilk
+
+from palpate.perception.flow import endpoint_error, get_backend
+
+DATA = Path(os.environ.get("PALPATE_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+
+def _sintel():
+    folder = DATA / "sintel_alley_1"
+    if not folder.is_dir():
+        return None
+    a, b = (cv2.imread(str(folder / f"frame_000{i}.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) for i in (2, 3))
+    raw = (folder / "flow_0002_0003.flo").read_bytes()
+    w, h = np.frombuffer(raw[4:12], "<i4")
+    truth = np.frombuffer(raw[12:], "<f4").reshape(h, w, 2)
+    bad = (cv2.imread(str(folder / "invalid_0002.png"), 0) > 0) | (cv2.imread(str(folder / "occlusions_0002.png"), 0) > 0)
+    return "sintel alley_1 1024x436", a, b, truth, np.all(np.abs(truth) < 1e9, axis=-1) & ~bad
+
+
+def _synthetic():
+    rng = np.random.default_rng(0)
+    rows, cols = 480, 640
+    tex = cv2.GaussianBlur(rng.standard_normal((rows + 64, cols + 64)).astype(np.float32), (0, 0), 2.0)
+    tex = 128 + tex * (15 / tex.std())
+    y, x = np.mgrid[0:rows, 0:cols].astype(np.float32)
+    u = 1.5 * np.sin(2 * np.pi * y / rows) + 0.3
+    v = 0.8 * np.cos(2 * np.pi * x / cols)
+    a = tex[32:-32, 32:-32].copy()
+    b = cv2.remap(tex, x + 32 - u, y + 32 - v, cv2.INTER_CUBIC)
+    truth = np.dstack([u, v]).astype(np.float32)
+    mask = np.zeros((rows, cols), bool)
+    mask[16:-16, 16:-16] = True
+    return "synthetic 640x480", a, b, truth, mask
+
+
+def _time(fn, repeat=3):
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> None:
+    cases = [c for c in (_sintel(), _synthetic()) if c is not None]
+    lk, dis, farneback = get_backend("lk"), get_backend("dis"), get_backend("farneback")
+    print(f"{'pair':<24}{'method':<30}{'time s':>9}{'EPE px':>9}{'speed vs ilk':>14}")
+    for name, a, b, truth, mask in cases:
+        t_ilk, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7), repeat=1)
+        rows = [("skimage optical_flow_ilk r=7", t_ilk, np.dstack([uu, vv]))]
+        for label, fn in (("palpate lk (sigma 8)", lambda: lk(a, b)[0]),
+                          ("palpate lk (sigma 4)", lambda: lk(a, b, sigma=4.0)[0]),
+                          ("opencv dis (medium)", lambda: dis(a, b)[0]),
+                          ("opencv farneback", lambda: farneback(a, b)[0])):
+            t, flow = _time(fn)
+            rows.append((label, t, flow))
+        for label, t, flow in rows:
+            print(f"{name:<24}{label:<30}{t:>9.3f}{endpoint_error(flow, truth, mask):>9.3f}{t_ilk / t:>14.1f}")
+
+
+if __name__ == "__main__":
+    main()

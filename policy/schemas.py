@@ -1,0 +1,800 @@
+"""Cooperative control (seed 001, Fig. 1): the probing loop's phases as schemas.
+
+A schema is one perceptual or motor unit with its own inputs and outputs
+on a shared blackboard, the resources it needs (``actuator``, ``camera``,
+``touch``, ``wrist`` = a wrist camera's approach view) and the schemas it
+activates when it is done.  The coordinated program
+(:func:`run_program`) keeps a set of active schemas and repeatedly runs
+the first one (in program order) that can run:
+
+* a schema whose resource is missing is skipped, and passes its activation
+  on, so a rig without a camera or without touch still runs every phase
+  it can;
+* a schema whose outputs are already on the board (another schema found
+  them) turns itself off without running;
+* a schema waits until its inputs are on the board, and also while an
+  active schema (or one it will activate) may still deliver one of its
+  optional inputs: the finger opening waits for the visual size;
+* at the end, schemas still waiting are dropped with the inputs that never
+  came.
+
+The default program follows Fig. 1 with palpate's phases:
+``locate_by_approach`` (wrist camera: focus of expansion and depth
+segments; the target is the segment the camera heads for) activates
+``estimate_size`` (its width from pixels and time until adjacency), whose
+result shapes the hand (``preshape`` opens the jaws to that width plus a
+clearance, or wide without vision); then contact by touch (a tactile pad
+on the jaw) where one is present, else by effort (LOOP's
+:func:`~palpate.policy.contact.find_contact`); then the probes, by vision
+(LOOP's windows, ramp and perception) and by touch (stepped squeezes read
+by the pad); and ``decide`` (LOOP's :func:`~palpate.policy.decision.decide`).
+
+Whatever happens, the jaws are opened past contact and torque goes off
+(:meth:`Resources.close`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from palpate.actuators.base import ActuatorError, Clock, Lifecycle
+from palpate.actuators.limits import GuardedActuator
+from palpate.perception.depth import focus_of_expansion, segment_by_depth, time_until_adjacency_map
+from palpate.perception.errors import InputError
+from palpate.perception.flow import estimate_flow
+from palpate.perception.tactile import ForcelCalibration
+from palpate.policy.contact import Contact, NoContactError, find_contact, move_to, settle
+from palpate.policy.decision import Findings, decide
+from palpate.policy.grip_check import grip_check
+from palpate.policy.probe import amplitude_ceiling
+from palpate.policy.ramp import Ramp
+from palpate.policy.rig import RigConfig
+from palpate.policy.stiffness import fit_stiffness
+from palpate.policy.window import (
+    DamageDetected,
+    WindowRecorder,
+    achieved_stimulus,
+    analyze_window,
+    check_rest,
+    observation,
+    period_of,
+)
+from palpate.sensing.base import FrameSource
+from palpate.sensing.errors import SourceError
+from palpate.sensing.tactile import TactileSource
+
+__all__ = [
+    "SchemaSettings",
+    "ApproachView",
+    "Resources",
+    "Schema",
+    "SchemaFailure",
+    "SchemaEvent",
+    "ProgramResult",
+    "default_program",
+    "run_program",
+    "mock_resources",
+]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SchemaSettings:
+    """Settings of the schemas that the rig config does not already hold.
+
+    Attributes
+    ----------
+    preshape_clearance_mm : float
+        Opening beyond the visually estimated width the jaws are shaped to, mm.
+    preshape_speed_mm_s : float
+        Speed of the preshaping move, mm/s.
+    touch_threshold_n : float
+        Contact by touch: total pad load above free air, N (raised to 5
+        sigma of the free-air total if the pad is noisier).
+    touch_depths_mm : tuple of float
+        Closings past contact of the touch probe, mm; it stops at the proof
+        load (``grip_check.proof_factor`` x ``decision.lift_effort``), at the
+        limits or at the largest closing the decision allows.
+    touch_speed_mm_s : float
+        Speed of the touch probe's moves, mm/s.
+    touch_hold_s : float
+        Hold at each closing before reading the pad, s.
+    rigid_stiffness_n_per_mm : float
+        The touch probe calls an object rigid when its stiffness through
+        the gripper exceeds this, N/mm.
+    approach_flow : str
+        Flow backend for the wrist camera's approach view.
+    """
+
+    preshape_clearance_mm: float = 10.0
+    preshape_speed_mm_s: float = 40.0
+    touch_threshold_n: float = 0.05
+    touch_depths_mm: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
+    touch_speed_mm_s: float = 10.0
+    touch_hold_s: float = 0.1
+    rigid_stiffness_n_per_mm: float = 3.0
+    approach_flow: str = "farneback"
+
+
+@dataclass(frozen=True)
+class ApproachView:
+    """What a wrist camera saw while the arm moved straight toward the target.
+
+    Attributes
+    ----------
+    video : ndarray, shape (n, rows, cols), float32
+    approach_m_per_frame : float
+        Arm speed along the line of sight, m/frame (depth = tau x this).
+    focal_px : float
+        Focal length of the wrist camera, px.
+    """
+
+    video: np.ndarray
+    approach_m_per_frame: float
+    focal_px: float
+
+
+@dataclass
+class Resources:
+    """What a rig offers the schemas; any of camera, touch and wrist may be None.
+
+    Attributes
+    ----------
+    config : RigConfig
+    clock : Clock
+    actuator : GuardedActuator
+    camera : FrameSource or None
+        The camera filming the squeeze.
+    touch : TactileSource or None
+        A tactile pad on a jaw, with ``touch_calibration`` to turn readings into N.
+    touch_calibration : ForcelCalibration or None
+    wrist : ApproachView or None
+    world : object, optional
+        The simulated object (truth, for tests).
+    """
+
+    config: RigConfig
+    clock: Clock
+    actuator: GuardedActuator
+    camera: FrameSource | None = None
+    touch: TactileSource | None = None
+    touch_calibration: ForcelCalibration | None = None
+    wrist: ApproachView | None = None
+    world: Any = None
+    _opened: list[str] = field(default_factory=list)
+
+    def has(self, resource: str) -> bool:
+        return getattr(self, resource) is not None
+
+    def open(self) -> None:
+        """Connect and enable the gripper; open the camera and the pad when present."""
+        self.actuator.connect()
+        self._opened.append("actuator")
+        if self.camera is not None:
+            self.camera.open()
+            self._opened.append("camera")
+        if self.touch is not None:
+            self.touch.open()
+            self._opened.append("touch")
+        self.actuator.enable()
+
+    def close(self, *, opening_mm: float | None = None) -> list[str]:
+        """Safe state: open to ``opening_mm`` or wider, torque off, release the sensors; each step tried.
+
+        Returns
+        -------
+        list of str
+            One line per step that failed.
+        """
+        problems: list[str] = []
+        guard = self.actuator
+        try:
+            if guard.lifecycle is Lifecycle.ENABLED and guard.last_command_mm is not None:
+                guard.safe_open(opening_mm)
+        except Exception as exc:  # noqa: BLE001 - every device must still be released
+            problems.append(f"{guard.name}: safe open failed: {exc}")
+        try:
+            guard.close()
+        except Exception as exc:  # noqa: BLE001
+            problems.append(f"{guard.name}: close failed: {exc}")
+        for name in ("camera", "touch"):
+            device = getattr(self, name)
+            if device is not None and name in self._opened:
+                try:
+                    device.close()
+                except Exception as exc:  # noqa: BLE001
+                    problems.append(f"{name}: close failed: {exc}")
+        for line in problems:
+            _log.error("schemas: %s", line)
+        return problems
+
+    def touch_load_n(self) -> tuple[float, np.ndarray]:
+        """One pad reading as (total load N, per-forcel loads (rows, cols) N)."""
+        frame = self.touch.read()
+        loads = self.touch_calibration.to_load(frame.forces)
+        return float(loads.sum()), loads
+
+
+class SchemaFailure(RuntimeError):
+    """A schema could not deliver; ``status`` names the outcome (e.g. ``no_contact``)."""
+
+    def __init__(self, status: str, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class SchemaEvent:
+    """One step of the program: which schema did what.
+
+    ``state`` is ``ran``, ``skipped`` (a resource missing), ``satisfied``
+    (its outputs were already found), ``failed`` or ``dropped`` (inputs
+    never arrived).
+    """
+
+    schema: str
+    state: str
+    detail: str
+    outputs: tuple[str, ...] = ()
+    t: float = math.nan
+
+
+@dataclass
+class ProgramResult:
+    """How the coordinated program went."""
+
+    status: str = "device_fault"
+    reason: str = "not started"
+    board: dict[str, Any] = field(default_factory=dict)
+    events: list[SchemaEvent] = field(default_factory=list)
+    safe_state: list[str] = field(default_factory=list)
+
+    def states(self) -> dict[str, str]:
+        """Schema name -> its final state."""
+        return {e.schema: e.state for e in self.events}
+
+    @property
+    def decision(self) -> dict[str, Any] | None:
+        return self.board.get("decision")
+
+
+@dataclass
+class Schema:
+    """A unit of the coordinated program.
+
+    Attributes
+    ----------
+    name : str
+    run : callable ``(board, resources, settings) -> dict``
+        Returns the outputs it found (possibly fewer than declared).
+    needs : tuple of str
+        Resources (attributes of :class:`Resources`) it cannot do without.
+    inputs : tuple of str
+        Board entries it must have.
+    optional_inputs : tuple of str
+        Board entries it uses when some schema can still deliver them.
+    outputs : tuple of str
+        Board entries it delivers.
+    activates : tuple of str
+        Schemas it wakes when done (or when skipped).
+    """
+
+    name: str
+    run: Callable[[dict[str, Any], Resources, SchemaSettings], dict[str, Any]]
+    needs: tuple[str, ...] = ()
+    inputs: tuple[str, ...] = ()
+    optional_inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    activates: tuple[str, ...] = ()
+
+
+# --------------------------------------------------------------------------- the schemas
+
+
+def _locate_by_approach(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    view = res.wrist
+    field_ = estimate_flow(view.video, method=s.approach_flow)
+    flow, conf = field_.flow[-1], field_.confidence[-1]
+    foe = focus_of_expansion(flow, conf).foe_xy
+    tau = time_until_adjacency_map(flow, foe)
+    segments = segment_by_depth(tau)
+    rows, cols = tau.shape
+    x, y = int(round(foe[0])), int(round(foe[1]))
+    if not (0 <= x < cols and 0 <= y < rows):
+        _log.info("locate: the focus of expansion (%.1f, %.1f) is outside the view: no target", *foe)
+        return {}
+    near = segments.labels[max(0, y - 4) : y + 5, max(0, x - 4) : x + 5]
+    near = near[near >= 0]
+    if near.size == 0:
+        return {}
+    label = int(np.bincount(near).argmax())
+    parts, _ = ndimage.label(segments.labels == label)
+    part = parts[max(0, y - 4) : y + 5, max(0, x - 4) : x + 5]
+    part = part[part > 0]
+    mask = parts == int(np.bincount(part).argmax())
+    target = {
+        "foe_xy": foe,
+        "tau_frames": float(np.nanmedian(tau[mask])),
+        "mask": mask,
+        "segments": segments.n_segments,
+    }
+    _log.info("locate: target %.1f frames away (%d depth segments)", target["tau_frames"], segments.n_segments)
+    return {"target": target}
+
+
+def _estimate_size(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    target, view = board["target"], res.wrist
+    xs = np.nonzero(target["mask"])[1]
+    width_px = float(np.percentile(xs, 98) - np.percentile(xs, 2) + 1)
+    distance_m = target["tau_frames"] * view.approach_m_per_frame
+    width_mm = 1000.0 * width_px * distance_m / view.focal_px
+    _log.info("size: %.0f px at %.0f mm: %.1f mm wide", width_px, 1000 * distance_m, width_mm)
+    return {"expected_width_mm": width_mm, "distance_mm": 1000.0 * distance_m}
+
+
+def _preshape(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    """Open (or close) the jaws to the expected width plus a clearance; stop early on any effort."""
+    low, high = res.actuator.limits.window()
+    target = high
+    if "expected_width_mm" in board:
+        target = min(high, board["expected_width_mm"] + s.preshape_clearance_mm)
+    target = max(target, low)
+    contact_cfg = res.config.probe.contact
+    free = res.actuator.read_state().effort
+    limit = (0.0 if math.isnan(free) else free) + contact_cfg.effort_threshold
+    state = move_to(res.actuator, res.clock, target, s.preshape_speed_mm_s, contact_cfg.rate_hz,
+                    until=lambda st: math.isfinite(st.effort) and st.effort >= limit)
+    if math.isfinite(state.effort) and state.effort >= limit:  # touched: the visual width was too small
+        _log.warning("preshape touched the object at %.2f mm: opening wide", state.opening_mm)
+        target = high
+        move_to(res.actuator, res.clock, target, s.preshape_speed_mm_s, contact_cfg.rate_hz)
+    out: dict[str, Any] = {"preshape_mm": float(target)}
+    if res.touch is not None:  # the jaws are free: the pad's free-air load is its zero
+        out["touch_free_air_n"], out["touch_free_air_sigma_n"] = _free_air(res)
+    return out
+
+
+def _contact_by_effort(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    settings = replace(res.config.probe.contact, start_opening_mm=board["preshape_mm"])
+    try:
+        contact = find_contact(res.actuator, res.clock, settings)
+    except NoContactError as exc:
+        raise SchemaFailure("no_contact", str(exc)) from exc
+    res.actuator.set_contact(contact.opening_mm)
+    return {"contact": contact}
+
+
+def _free_air(res: Resources, reads: int = 10) -> tuple[float, float]:
+    """Mean and std of the pad's total load with nothing touching, N."""
+    rate = res.config.probe.contact.rate_hz
+    totals = []
+    for _ in range(reads):
+        res.clock.sleep(1.0 / rate)
+        totals.append(res.touch_load_n()[0])
+    return float(np.mean(totals)), float(np.std(totals))
+
+
+def _mean_finite(values: Sequence[float]) -> float:
+    """Mean of the finite values; NaN when there are none (a device without effort sensing)."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def _contact_by_touch(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    settings = res.config.probe.contact
+    low, _ = res.actuator.limits.window()
+    bottom = low if math.isfinite(low) else 0.0
+    base, sigma = board["touch_free_air_n"], board["touch_free_air_sigma_n"]
+    threshold = max(s.touch_threshold_n, 5.0 * sigma)
+    free_effort = _mean_finite([r.effort for r in settle(res.actuator, res.clock, settings.settle_s)])
+    trace: list[tuple[float, float, float, float]] = []
+    pressed = {"load": 0.0}
+
+    def touching(_state: Any) -> bool:
+        pressed["load"] = res.touch_load_n()[0] - base
+        return pressed["load"] >= threshold
+
+    state = move_to(res.actuator, res.clock, bottom, settings.close_speed_mm_s, settings.rate_hz,
+                    until=touching, trace=trace)
+    if pressed["load"] < threshold:
+        raise SchemaFailure(
+            "no_contact", f"closed to {state.opening_mm:.2f} mm without the pad feeling {threshold:.3g} N"
+        )
+    hold = state.opening_mm
+    res.clock.sleep(1.0 / settings.rate_hz)
+    res.actuator.command_opening(hold)
+    readings = settle(res.actuator, res.clock, settings.settle_s)
+    tail = readings[len(readings) // 2 :]
+    contact = Contact(
+        opening_mm=float(np.mean([r.opening_mm for r in tail])),
+        rest_effort=_mean_finite([r.effort for r in tail]),
+        free_effort=free_effort,
+        detected_by="touch",
+        trace=np.array(trace, dtype=float).reshape(-1, 4),
+    )
+    res.actuator.set_contact(contact.opening_mm)
+    rest_load = res.touch_load_n()[0] - base
+    _log.info("contact by touch at %.3f mm (pad %.3g N above free air)", contact.opening_mm, rest_load)
+    return {"contact": contact}
+
+
+def _probe_by_vision(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    """Windows of growing amplitude and gain until the flow is enough (LOOP's ramp and perception)."""
+    cfg, contact = res.config, board["contact"]
+    period = period_of(cfg.probe.window, res.camera.fps)
+    rig_view = SimpleNamespace(actuator=res.actuator, camera=res.camera)  # what amplitude_ceiling reads
+    ramp = Ramp(cfg.probe.ramp, amplitude_max_mm=amplitude_ceiling(rig_view, contact.opening_mm, period))
+    windows: list[dict[str, Any]] = []
+    out: dict[str, Any] = {"status": "rigid", "windows": windows, "closing_mm": [], "effort": []}
+    for index in range(cfg.probe.max_windows):
+        recorder = WindowRecorder(res.actuator, res.camera, res.clock, contact, cfg.probe.damage)
+        try:
+            rec = recorder.record(index, ramp.amplitude_mm, cfg.probe.window)
+            problem = check_rest(contact, rec.rest_opening_mm, rec.rest_effort, cfg.probe.damage)
+            if problem is not None:
+                raise DamageDetected("permanent_set", f"{problem} after window {index}")
+        except DamageDetected as exc:
+            out.update(status="fragile", reason=str(exc), damage_closing_mm=ramp.amplitude_mm)
+            out["safe_closing_mm"] = max(out["closing_mm"], default=0.0)
+            return {"vision_probe": out}
+        achieved = achieved_stimulus(rec)
+        while True:
+            analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved)
+            step = ramp.observe(observation(rec, analysis))
+            if step.action != "raise_gain":
+                break
+        out["closing_mm"].append(rec.deepest_mm(contact.opening_mm))
+        out["effort"].append(max(rec.peak_effort) if rec.peak_effort else math.nan)
+        windows.append({"amplitude_mm": rec.amplitude_mm, "gain": analysis.result.gain,
+                        "energy": analysis.result.energy, "snr": analysis.result.snr, "action": step.action})
+        out["reason"] = step.reason
+        if step.action == "enough":
+            r = analysis.result
+            out.update(status="enough", nu=r.nu if r.nu is not None else math.nan, snr=float(r.snr),
+                       amplitude_mm=rec.amplitude_mm, summary=analysis.summary())
+            return {"vision_probe": out}
+        if step.final:
+            out["status"] = step.action
+            return {"vision_probe": out}
+    return {"vision_probe": out}
+
+
+def _probe_by_touch(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    """Stepped squeezes past contact, each read by the pad, with a rest check after each."""
+    vision = board.get("vision_probe")
+    if vision is not None and vision["status"] == "fragile":
+        _log.info("touch probe: not pressing an object the vision probe found fragile")
+        return {}
+    cfg, contact = res.config, board["contact"]
+    base = board["touch_free_air_n"]
+    lim = res.actuator.limits
+    ceiling = math.inf
+    if lim.max_amplitude_mm is not None:
+        ceiling = min(ceiling, 0.99 * lim.max_amplitude_mm)
+    if lim.min_opening_mm is not None:
+        ceiling = min(ceiling, contact.opening_mm - lim.min_opening_mm)
+    ceiling = min(ceiling, cfg.decision.max_closing_fraction * contact.opening_mm)
+    proof = cfg.probe.grip_check.proof_factor * cfg.decision.lift_effort
+    rate = cfg.probe.contact.rate_hz
+    dmg = cfg.probe.damage
+    closing, load, opening = [], [], []
+    rest0 = res.touch_load_n()[0] - base  # the pad's load at contact before any press
+    out: dict[str, Any] = {"status": "enough", "damage_closing_mm": None}
+    depths = [d for d in s.touch_depths_mm if d < ceiling]
+    if s.touch_depths_mm and max(s.touch_depths_mm) >= ceiling:
+        depths.append(ceiling)  # the deepest the limits and the decision allow
+    for depth in depths:
+        # a stiff object stops the jaws short of the command: do not wait for them beyond a short grace
+        move_to(res.actuator, res.clock, contact.opening_mm - depth, s.touch_speed_mm_s, rate, timeout_s=0.5)
+        held = settle(res.actuator, res.clock, s.touch_hold_s)
+        opening.append(float(np.mean([r.opening_mm for r in held[len(held) // 2 :]])))
+        closing.append(contact.opening_mm - opening[-1])  # measured, as the grip check reports it
+        load.append(res.touch_load_n()[0] - base)
+        move_to(res.actuator, res.clock, contact.opening_mm, s.touch_speed_mm_s, rate, timeout_s=0.5)
+        settle(res.actuator, res.clock, s.touch_hold_s)
+        rest = res.touch_load_n()[0] - base
+        if rest0 - rest > max(dmg.rest_effort_drop * rest0, dmg.effort_tolerance) and rest0 > dmg.effort_tolerance:
+            out.update(status="fragile", damage_closing_mm=closing[-1],
+                       reason=f"pad load at rest fell from {rest0:.3g} to {rest:.3g} N after pressing "
+                       f"{closing[-1]:.2f} mm: permanent set")
+            break
+        if load[-1] >= proof:
+            break
+    out["closing_mm"], out["load_n"] = closing, load
+    harmless = closing[:-1] if out["status"] == "fragile" else closing
+    out["safe_closing_mm"] = max(harmless, default=0.0)
+    fit = fit_stiffness(np.asarray(opening), np.asarray(load), contact.opening_mm, "N")
+    out["stiffness"] = None if fit is None else fit.to_dict()
+    if out["status"] != "fragile":
+        if fit is not None and fit.slope > s.rigid_stiffness_n_per_mm:
+            out.update(status="rigid", reason=f"stiff through the gripper: {fit.slope:.3g} N/mm felt by the pad")
+        else:
+            slope = math.nan if fit is None else fit.slope
+            out["reason"] = f"compliant: {slope:.3g} N/mm felt by the pad"
+    curve = {"closing_mm": closing, "effort": load, "unit": "N", "source": "touch",
+             "safe_closing_mm": out["safe_closing_mm"], "damage_closing_mm": out["damage_closing_mm"]}
+    return {"touch_probe": out, "force_curve": curve}
+
+
+def _grip_check_by_effort(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    """LOOP's grip check (presses of growing depth read by the gripper's effort), unless already damaged."""
+    vision = board.get("vision_probe")
+    if vision is not None and vision["status"] == "fragile":
+        _log.info("grip check: not pressing an object the vision probe found fragile")
+        return {}
+    cfg, contact = res.config, board["contact"]
+    lim = res.actuator.limits
+    max_closing = cfg.decision.max_closing_fraction * contact.opening_mm
+    if lim.max_amplitude_mm is not None:
+        max_closing = min(max_closing, 0.99 * lim.max_amplitude_mm)
+    if lim.min_opening_mm is not None:
+        max_closing = min(max_closing, contact.opening_mm - lim.min_opening_mm)
+    check = grip_check(
+        res.actuator, res.clock, contact, cfg.probe.grip_check, cfg.probe.damage,
+        lift_effort=cfg.decision.lift_effort, max_closing_mm=max_closing, rate_hz=cfg.probe.contact.rate_hz,
+    )
+    curve = {"closing_mm": list(check.closing_mm), "effort": list(check.peak_effort),
+             "unit": res.actuator.effort_unit, "source": "effort",
+             "safe_closing_mm": check.safe_closing_mm, "damage_closing_mm": check.damage_closing_mm}
+    if check.damage_kind is not None:
+        curve["damage_reason"] = check.damage_reason
+    return {"force_curve": curve}
+
+
+def _decide(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
+    contact: Contact = board["contact"]
+    vision, touch, curve = board.get("vision_probe"), board.get("touch_probe"), board.get("force_curve")
+    main = vision if vision is not None else touch
+    if main is None:
+        raise SchemaFailure("bad_input", "no probe ran: the rig has neither a camera nor touch")
+    status, reason = main["status"], main.get("reason", "")
+    if touch is not None and touch["status"] == "fragile":
+        status, reason = "fragile", touch["reason"]
+    if curve is not None and curve.get("damage_closing_mm") is not None:
+        status, reason = "fragile", curve.get("damage_reason", "damage seen while pressing")
+    if curve is None and vision is not None:  # the windows' own peaks
+        curve = {"closing_mm": vision["closing_mm"], "effort": vision["effort"], "unit": res.actuator.effort_unit,
+                 "source": "vision windows", "safe_closing_mm": vision.get("safe_closing_mm"),
+                 "damage_closing_mm": vision.get("damage_closing_mm")}
+    damaged = [c for c in (curve, vision) if c is not None and c.get("damage_closing_mm") is not None]
+    findings = Findings(
+        status=status,
+        reason=reason,
+        contact_mm=contact.opening_mm,
+        effort_unit=curve["unit"],
+        closing_mm=np.asarray(curve["closing_mm"], float),
+        effort=np.asarray(curve["effort"], float),
+        safe_closing_mm=min(c["safe_closing_mm"] for c in damaged) if damaged else None,
+        damage_closing_mm=min(c["damage_closing_mm"] for c in damaged) if damaged else None,
+        statistics={"nu": vision["nu"]} if vision is not None and "nu" in vision else {},
+        snr=vision.get("snr", math.nan) if vision is not None else math.nan,
+        snr_threshold=res.config.probe.ramp.snr_threshold,
+        probed_amplitude_mm=vision.get("amplitude_mm", math.nan) if vision is not None else math.nan,
+    )
+    decision = decide(findings, res.config.decision).to_dict()
+    decision["senses"] = [name for name, p in (("vision", vision), ("touch", touch)) if p is not None]
+    decision["force_from"] = curve["source"]
+    return {"decision": decision, "status": status}
+
+
+def default_program() -> list[Schema]:
+    """The schemas of Fig. 1 adapted to palpate's probe, in program order."""
+    return [
+        Schema("locate_by_approach", _locate_by_approach, needs=("wrist",), outputs=("target",),
+               activates=("estimate_size",)),
+        Schema("estimate_size", _estimate_size, needs=("wrist",), inputs=("target",),
+               outputs=("expected_width_mm", "distance_mm"), activates=("preshape",)),
+        Schema("preshape", _preshape, needs=("actuator",), optional_inputs=("expected_width_mm",),
+               outputs=("preshape_mm", "touch_free_air_n", "touch_free_air_sigma_n"),
+               activates=("contact_by_touch", "contact_by_effort")),
+        Schema("contact_by_touch", _contact_by_touch, needs=("actuator", "touch"),
+               inputs=("preshape_mm", "touch_free_air_n", "touch_free_air_sigma_n"),
+               outputs=("contact",), activates=("probe_by_vision", "probe_by_touch", "grip_check_by_effort", "decide")),
+        Schema("contact_by_effort", _contact_by_effort, needs=("actuator",), inputs=("preshape_mm",),
+               outputs=("contact",), activates=("probe_by_vision", "probe_by_touch", "grip_check_by_effort", "decide")),
+        Schema("probe_by_vision", _probe_by_vision, needs=("actuator", "camera"), inputs=("contact",),
+               outputs=("vision_probe",), activates=("decide",)),
+        Schema("probe_by_touch", _probe_by_touch, needs=("actuator", "touch"), inputs=("contact", "touch_free_air_n"),
+               optional_inputs=("vision_probe",), outputs=("touch_probe", "force_curve"), activates=("decide",)),
+        Schema("grip_check_by_effort", _grip_check_by_effort, needs=("actuator",), inputs=("contact",),
+               optional_inputs=("vision_probe",), outputs=("force_curve",), activates=("decide",)),
+        Schema("decide", _decide, inputs=("contact",), optional_inputs=("vision_probe", "touch_probe", "force_curve"),
+               outputs=("decision", "status")),
+    ]
+
+
+# --------------------------------------------------------------------------- the program
+
+
+def _reachable(active: set[str], by_name: dict[str, Schema]) -> set[str]:
+    """Schemas active now or activated later by them."""
+    seen, todo = set(), list(active)
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in by_name:
+            continue
+        seen.add(name)
+        todo.extend(by_name[name].activates)
+    return seen
+
+
+def _still_coming(schema: Schema, board: dict[str, Any], pending: set[str], by_name: dict[str, Schema]) -> list[str]:
+    """Optional inputs of ``schema`` that a pending schema may still deliver."""
+    producers = _reachable(pending - {schema.name}, by_name)
+    return [
+        key for key in schema.optional_inputs
+        if key not in board and any(key in by_name[p].outputs for p in producers if p != schema.name)
+    ]
+
+
+def run_program(
+    res: Resources,
+    program: Sequence[Schema] | None = None,
+    *,
+    settings: SchemaSettings = SchemaSettings(),
+    start: Sequence[str] = ("locate_by_approach", "preshape"),
+) -> ProgramResult:
+    """Run the coordinated program on a rig; the rig is in its safe state on return.
+
+    Parameters
+    ----------
+    res : Resources
+        Not yet opened.
+    program : sequence of Schema, optional
+        Default :func:`default_program`.
+    settings : SchemaSettings
+    start : sequence of str
+        Schemas active at the start.
+
+    Returns
+    -------
+    ProgramResult
+        ``status``: the decision's status (``enough``, ``rigid``, ``fragile``,
+        ``saturated``), a schema failure (``no_contact``), ``device_fault``,
+        ``camera_fault`` or ``bad_input``; ``events`` say what each schema did.
+    """
+    program = list(default_program() if program is None else program)
+    by_name = {s.name: s for s in program}
+    unknown = [n for n in start if n not in by_name]
+    if unknown:
+        raise ValueError(f"run_program: unknown start schema(s) {unknown} (known: {list(by_name)})")
+    result = ProgramResult()
+    board = result.board
+    active, done = set(start), set()
+    board_source: dict[str, str] = {}  # board key -> the schema that delivered it
+
+    def log_event(schema: Schema, state: str, detail: str, outputs: Sequence[str] = ()) -> None:
+        result.events.append(SchemaEvent(schema.name, state, detail, tuple(outputs), float(res.clock.now())))
+        _log.info("schema %s: %s (%s)", schema.name, state, detail)
+
+    try:
+        res.open()
+        while True:
+            pending = active - done
+            chosen = None
+            for schema in program:
+                if schema.name not in pending:
+                    continue
+                missing = [r for r in schema.needs if not res.has(r)]
+                if missing:
+                    chosen = (schema, "skipped", f"no {', '.join(missing)}")
+                    break
+                if schema.outputs and all(k in board for k in schema.outputs):
+                    chosen = (schema, "satisfied", "outputs already found by " + ", ".join(
+                        sorted({board_source[k] for k in schema.outputs})))
+                    break
+                if any(k not in board for k in schema.inputs) or _still_coming(schema, board, pending, by_name):
+                    continue
+                chosen = (schema, "run", "")
+                break
+            if chosen is None:
+                break
+            schema, state, detail = chosen
+            done.add(schema.name)
+            if state == "run":
+                try:
+                    found = schema.run(board, res, settings)
+                except SchemaFailure as exc:
+                    log_event(schema, "failed", str(exc))
+                    result.status, result.reason = exc.status, f"{schema.name}: {exc}"
+                    continue
+                board.update(found)
+                board_source.update({k: schema.name for k in found})
+                missing_out = [k for k in schema.outputs if k not in found]
+                detail = "delivered " + (", ".join(found) or "nothing")
+                if missing_out:
+                    detail += f"; not found: {', '.join(missing_out)}"
+                log_event(schema, "ran", detail, list(found))
+            else:
+                log_event(schema, state, detail)
+            active.update(schema.activates)
+        for schema in program:
+            if schema.name in active - done:
+                absent = [k for k in schema.inputs if k not in board]
+                log_event(schema, "dropped", f"inputs never arrived: {', '.join(absent) or 'none'}")
+        if "status" in board:
+            result.status = board["status"]
+            result.reason = board["decision"]["reason"]
+        elif result.reason == "not started":
+            result.status, result.reason = "bad_input", "the program ended without a decision"
+    except SourceError as exc:
+        result.status, result.reason = "camera_fault", f"{type(exc).__name__}: {exc}"
+    except ActuatorError as exc:
+        result.status, result.reason = "device_fault", f"{type(exc).__name__}: {exc}"
+    except InputError as exc:
+        result.status, result.reason = "bad_input", f"perception refused: {exc}"
+    finally:
+        contact = board.get("contact")
+        release = None if contact is None else contact.opening_mm + res.config.probe.release_clearance_mm
+        result.safe_state = res.close(opening_mm=release)
+        if result.safe_state:
+            result.status = "device_fault"
+            result.reason = f"{result.reason}; the safe state failed: {'; '.join(result.safe_state)}"
+    return result
+
+
+
+# --------------------------------------------------------------------------- a mock rig with optional senses
+
+
+def mock_resources(
+    cfg: RigConfig,
+    *,
+    vision: bool = True,
+    touch: bool = True,
+    target_depth_m: float = 0.30,
+    approach_frames: int = 4,
+) -> Resources:
+    """A simulated rig (``actuator.driver: mock``) with the senses asked for.
+
+    Parameters
+    ----------
+    cfg : RigConfig
+        A rig with the mock driver and the synthetic camera (the simulated
+        object comes from ``camera.synthetic``).
+    vision : bool
+        Film the squeeze (the synthetic camera) and give the arm a wrist
+        camera whose approach view shows the object (as wide as the
+        simulated one, ``target_depth_m`` away) among two other objects.
+    touch : bool
+        Put a simulated 10x10 tactile pad (:class:`~palpate.mocks.tactile_pad.JawPadSource`)
+        on a jaw, calibrated from known loads.
+    target_depth_m : float
+        Distance of the object from the wrist camera at the first approach frame, m.
+    approach_frames : int
+        Frames of the approach view.
+    """
+    from palpate.mocks.approach_camera import TexturedPlane, render_approach
+    from palpate.mocks.tactile_pad import JawPadSource, PadConfig, TactilePad
+    from palpate.perception.tactile import fit_calibration
+    from palpate.policy.rig import build_rig
+
+    if cfg.actuator.driver != "mock":
+        raise ValueError(f"mock_resources needs actuator.driver mock, got {cfg.actuator.driver}")
+    rig = build_rig(cfg)
+    res = Resources(config=cfg, clock=rig.clock, actuator=rig.actuator, world=rig.world)
+    if vision:
+        res.camera = rig.camera
+        half = rig.world.rest_width_mm / 2000.0
+        objects = (
+            TexturedPlane("target", target_depth_m, (-half, half), (-0.04, 0.04), seed=21),
+            TexturedPlane("left", target_depth_m + 0.25, (-0.30, -half - 0.08), (-0.10, 0.10), seed=22),
+            TexturedPlane("right", target_depth_m + 0.55, (half + 0.15, 0.60), (-0.20, 0.20), seed=23),
+        )
+        clip = render_approach(objects, n_frames=approach_frames, velocity_m=(0.0005, 0.0, 0.02))
+        res.wrist = ApproachView(clip.video, approach_m_per_frame=float(clip.velocity_m[2]), focal_px=clip.focal_px)
+    if touch:
+        pad = TactilePad(PadConfig(noise_sigma=0.5, seed=cfg.camera.synthetic.scene.seed))
+        loads = np.array([0.0, 0.05, 0.1, 0.2, 0.4, 0.8, 1.5, 3.0])  # N per forcel, dense where grips live
+        res.touch = JawPadSource(rig.world, rig.clock, pad)
+        res.touch_calibration = fit_calibration(loads, pad.calibration_sweep(loads, repeats=4))
+    return res

@@ -1,0 +1,200 @@
+"""analyze_video and ``palpate analyze`` against the simulator's ground truth (seed 000's claims)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from palpate.mocks.render import render_clip
+from palpate.perception.decomposition import unit_fields
+from palpate.perception.errors import InputError
+from palpate.perception.geometry import mask_bounding_box
+from palpate.perception.matched_filter import FilterSettings
+from palpate.perception.pipeline import AnalysisSettings, analyze_video
+from palpate.perception.statistics import cycle_averaged_statistics, fit_harmonics, harmonic_design
+from palpate.policy.catalogue import get_object
+from palpate.policy.cli import main
+
+PERIOD = 12.5  # 8 cycles in 100 frames
+SIZE = (128, 96)
+
+
+@pytest.fixture(scope="module")
+def f1_clip():
+    return render_clip(get_object("F1"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def f2_clip():
+    return render_clip(get_object("F2"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=SIZE)
+
+
+@pytest.fixture(scope="module")
+def f2_faint_clip():
+    """F2-like: ~0.1-0.2 px peak deflection, texture std 2 grey levels, noise sigma 2."""
+    return render_clip(
+        get_object("F2"), amplitude_mm=0.15, period_frames=PERIOD, n_frames=100, size=SIZE, texture_contrast=2.0
+    )
+
+
+def _periodic_part(flow: np.ndarray, k: int = 3) -> np.ndarray:
+    fit = fit_harmonics(flow, PERIOD, k)
+    return np.tensordot(harmonic_design(flow.shape[0], PERIOD, k), fit.coefficients, axes=(1, 0))
+
+
+def _peak_cosine(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    """Speed-weighted mean cosine between flows at the frames of fastest true motion, over the mask."""
+    speed = np.linalg.norm(truth[:, mask], axis=-1).mean(axis=1)
+    peak = speed > 0.9 * speed.max()
+    e, t = estimate[peak][:, mask], truth[peak][:, mask]
+    w = np.linalg.norm(t, axis=-1)
+    cos = (e * t).sum(-1) / (np.linalg.norm(e, axis=-1) * w + 1e-12)
+    return float((cos * w).sum() / w.sum())
+
+
+def test_f2_raw_flow_is_wrong_while_filtered_and_amplified_flow_is_right(f2_faint_clip):
+    clip = f2_faint_clip
+    deflection = np.abs(np.cumsum(clip.flow, axis=0)[:, clip.mask]).max()
+    assert 0.05 < deflection < 0.3  # px: the faint, stiff case
+    truth = _periodic_part(clip.flow)  # the squeeze's motion, without the grasp's random jitter
+    # the stimulus is a sinusoid: H_n passes only its fundamental
+    settings = AnalysisSettings(filter=FilterSettings(max_harmonic=1))
+    geometry = dict(roi=(0, 0) + SIZE, center_xy=clip.center_xy, axis_xy=clip.axis_xy)
+    cosines = {}
+    for label, gain, apply_filter in [("raw", 1.0, False), ("filtered", 1.0, True), ("amplified", 10.0, True)]:
+        run = AnalysisSettings(filter=settings.filter, apply_filter=apply_filter)
+        result = analyze_video(clip.video, PERIOD, run, gain=gain, **geometry)
+        cosines[label] = _peak_cosine(result.flow.flow / gain, truth, clip.mask)
+    assert cosines["raw"] < 0.5, cosines
+    assert cosines["filtered"] >= 0.9, cosines
+    assert cosines["amplified"] >= 0.9, cosines
+
+
+def _true_cycle_nu(clip) -> float:
+    fields = unit_fields(clip.mask.shape, clip.center_xy, clip.axis_xy)
+    return cycle_averaged_statistics(fit_harmonics(clip.flow, PERIOD, 3), fields, clip.mask)["par_a"]
+
+
+def test_nu_matches_truth_and_separates_f1_from_f2(f1_clip, f2_clip):
+    measured = {}
+    for name, clip in [("F1", f1_clip), ("F2", f2_clip)]:
+        result = analyze_video(
+            clip.video,
+            PERIOD,
+            AnalysisSettings(),
+            roi=mask_bounding_box(clip.mask),
+            center_xy=clip.center_xy,
+            axis_xy=clip.axis_xy,
+        )
+        truth = _true_cycle_nu(clip)
+        assert result.periodic
+        assert result.nu == pytest.approx(truth, abs=0.03), name
+        measured[name] = (result.nu, truth)
+    # Fig. 9: the softer foam has the lower compressibility ratio, clearly apart
+    assert measured["F1"][1] < measured["F2"][1]
+    assert measured["F2"][0] - measured["F1"][0] > 0.08
+
+
+def test_automatic_center_axis_and_roi():
+    clip = render_clip(
+        get_object("F1"),
+        amplitude_mm=1.0,
+        period_frames=PERIOD,
+        n_frames=100,
+        size=SIZE,
+        tilt_deg=15.0,
+        center_offset_px=(6.0, -4.0),
+        seed=3,
+    )
+    result = analyze_video(clip.video, PERIOD, AnalysisSettings())
+    assert result.periodic
+    assert np.hypot(*(result.center_xy - clip.center_xy)) < 5.0
+    angle = math.degrees(math.acos(min(1.0, abs(float(np.dot(result.axis_xy, clip.axis_xy))))))
+    assert angle < 5.0
+    x, y, w, h = result.roi
+    inside = clip.mask[y : y + h, x : x + w].sum() / clip.mask.sum()
+    assert inside > 0.8  # the ROI holds the object
+
+
+def test_a_still_scene_is_flagged_not_periodic_and_gets_no_nu():
+    clip = render_clip(get_object("F1"), amplitude_mm=0.0, period_frames=PERIOD, n_frames=100, size=SIZE)
+    result = analyze_video(clip.video, PERIOD, AnalysisSettings())
+    assert not result.periodic
+    assert result.nu is None
+    assert "no periodic motion" in result.note
+    assert result.summary()["nu"] is None
+
+
+def test_float32_and_float64_videos_agree(f1_clip):
+    small = f1_clip.video[:, 16:80, 24:104]
+    a = analyze_video(small, PERIOD, AnalysisSettings())
+    b = analyze_video(small.astype(np.float64), PERIOD, AnalysisSettings())
+    assert a.nu == pytest.approx(b.nu, abs=1e-4)
+    assert a.energy == pytest.approx(b.energy, rel=1e-3)
+
+
+def test_gain_scales_absolute_flow_and_summary_is_json_ready(f1_clip):
+    geometry = dict(roi=mask_bounding_box(f1_clip.mask), center_xy=f1_clip.center_xy, axis_xy=f1_clip.axis_xy)
+    g1 = analyze_video(f1_clip.video, PERIOD, AnalysisSettings(), gain=1.0, **geometry)
+    g3 = analyze_video(f1_clip.video, PERIOD, AnalysisSettings(), gain=3.0, **geometry)
+    assert g3.abs_flow > 2.0 * g1.abs_flow
+    assert g3.abs_flow_per_gain == pytest.approx(g3.abs_flow / 3.0)
+    assert g3.abs_flow_per_gain == pytest.approx(g1.abs_flow_per_gain, rel=0.25)
+    summary = json.loads(json.dumps(g3.summary()))
+    for key in ("nu", "normalized", "abs_flow_px_per_frame", "abs_flow_per_unit_gain_px_per_frame",
+                "energy_px2_per_frame2", "snr", "center_xy", "axis_xy", "roi_xywh", "period_frames",
+                "gain", "frames_used", "periodic"):
+        assert key in summary
+    assert set(summary["normalized"]) == {"par_p", "perp_p", "par_a", "perp_a"}
+
+
+@pytest.mark.parametrize(
+    ("frames", "period", "message"),
+    [
+        (0, 10.0, "empty"),
+        (20, 1.5, "under 2 frames"),
+        (40, 25.0, "beyond half the clip"),
+        (50, 20.0, "at least 3 are needed"),
+    ],
+)
+def test_bad_clips_are_input_errors(frames, period, message):
+    with pytest.raises(InputError, match=message):
+        analyze_video(np.zeros((frames, 16, 16), np.float32), period, AnalysisSettings())
+
+
+def _write_video(path, video: np.ndarray, fps: float) -> None:
+    rows, cols = video.shape[1:]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (cols, rows), isColor=True)
+    assert writer.isOpened()
+    for frame in np.clip(video, 0, 255).astype(np.uint8):
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
+    writer.release()
+
+
+def test_cli_analyze_prints_json_and_writes_figures(f1_clip, tmp_path, capsys):
+    path = tmp_path / "f1.avi"
+    _write_video(path, f1_clip.video, 60.0)
+    out = tmp_path / "figs"
+    code = main(["analyze", str(path), "--frequency-hz", str(60.0 / PERIOD), "--json", "--out", str(out)])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["period_frames"] == pytest.approx(PERIOD)
+    assert summary["periodic"] is True
+    assert abs(summary["nu"] - _true_cycle_nu(f1_clip)) < 0.06
+    names = sorted(p.name for p in out.glob("*.png"))
+    assert names == ["fig5_flow.png", "fig6_slice.png", "fig7_fields.png", "fig8_running.png", "fig9_nu.png"]
+    assert all((out / n).stat().st_size > 10_000 for n in names)
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["analyze", str(tmp_path / "missing.avi"), "--period-frames", "10"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such video file" in err[0]
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"not a video at all")
+    assert main(["analyze", str(junk), "--period-frames", "10"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1

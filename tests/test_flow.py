@@ -1,0 +1,70 @@
+"""Dense flow backends against known translations of band-limited textures."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from palpate.perception.errors import InputError
+from palpate.perception.flow import FLOW_BACKENDS, endpoint_error, estimate_flow, get_backend
+
+
+def _texture(rng: np.random.Generator, shape=(96, 128), blur=2.0, std=20.0) -> np.ndarray:
+    noise = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), blur)
+    return 128 + noise * (std / noise.std())
+
+
+def _shift(image: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """The image content moved by (+dx, +dy) px (sampled at x - dx)."""
+    rows, cols = image.shape
+    y, x = np.mgrid[0:rows, 0:cols].astype(np.float32)
+    return cv2.remap(image, x - dx, y - dy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+
+
+@pytest.mark.parametrize("method", ["lk", "dis", "farneback"])
+@pytest.mark.parametrize("motion", [(0.3, -0.2), (2.5, 1.5)])
+def test_backends_recover_a_translation(rng, method, motion):
+    image = _texture(rng)
+    video = np.stack([image, _shift(image, *motion)])
+    field = estimate_flow(video, method)
+    assert field.flow.shape == (1, 96, 128, 2) and field.flow.dtype == np.float32
+    assert field.confidence.shape == (1, 96, 128)
+    inner = np.zeros((96, 128), bool)
+    inner[16:-16, 16:-16] = True
+    truth = np.broadcast_to(np.array(motion, np.float32), (96, 128, 2))
+    tolerance = 0.1 if method == "lk" else 0.25
+    assert endpoint_error(field.flow[0], truth, inner) < tolerance
+
+
+def test_lk_confidence_is_zero_on_flat_regions_and_flow_stays_finite(rng):
+    image = _texture(rng)
+    image[:, :48] = 100.0  # a flat left part
+    video = np.stack([image, _shift(image, 0.5, 0.0)])
+    field = estimate_flow(video, "lk", sigma=2.0)
+    assert np.all(field.confidence[0, :, :30] == 0)
+    assert np.all(field.confidence[0, 20:-20, 70:-20] > 0)
+    assert np.all(np.isfinite(field.flow))
+    masked = estimate_flow(video, "lk", sigma=2.0, min_confidence=1e-3)
+    assert np.all(np.isnan(masked.flow[0, :, :30]))
+    assert not np.any(masked.valid(1e-3)[0, :, :30])
+
+
+def test_lk_informed_initialisation_reaches_a_large_motion_with_one_level(rng):
+    image = _texture(rng, blur=3.0)
+    video = np.stack([image, _shift(image, 4.0, 0.0), _shift(image, 8.0, 0.0)])
+    cold = estimate_flow(video, "lk", levels=1, informed_init=False)
+    warm = estimate_flow(video, "lk", levels=1, informed_init=True)
+    inner = (slice(20, -20), slice(20, -20))
+    err_cold = np.abs(cold.flow[1][inner][..., 0] - 4.0).mean()
+    err_warm = np.abs(warm.flow[1][inner][..., 0] - 4.0).mean()
+    assert err_warm < 0.2 < err_cold
+
+
+def test_registry_names_and_unknown_method():
+    assert set(FLOW_BACKENDS) == {"lk", "dis", "farneback", "relaxation"}
+    assert callable(get_backend("lk"))
+    with pytest.raises(InputError, match="unknown flow method 'nope'"):
+        get_backend("nope")
+    with pytest.raises(InputError, match="at least 2 frames"):
+        estimate_flow(np.zeros((1, 8, 8), np.float32))

@@ -1,0 +1,175 @@
+"""Faults mid-window: each leaves the gripper open and torque off, and the run folder complete.
+
+The faults are the mock gripper's own knobs (stop answering, report a
+hardware error), a stalled capture behind the real camera source, and real
+SIGINT deliveries; a small frame-counting wrapper picks the moment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import threading
+
+import cv2
+import numpy as np
+
+from palpate.actuators.base import Lifecycle
+from palpate.mocks.capture import EmulatedCapture
+from palpate.mocks.render import SceneRenderer
+from palpate.policy.probe import EXIT_CODES, StopRequest, graded_sigint, run_probe
+from palpate.policy.records import RunWriter, read_run
+from palpate.policy.rig import build_rig, load_rig_config
+from palpate.sensing.base import Frame
+from palpate.sensing.camera import CameraSource
+
+MID_WINDOW_0 = 95  # the still reference takes ~61 frames, then window 0 (61 frames) starts
+
+
+class Tripwire:
+    """A frame source that calls ``trip()`` just before its ``at``-th frame (test helper)."""
+
+    def __init__(self, source, at: int, trip) -> None:
+        self.source, self.at, self.trip = source, at, trip
+        self.fps = source.fps
+        self.reads = 0
+
+    def open(self) -> None:
+        self.source.open()
+
+    def read(self) -> Frame:
+        self.reads += 1
+        if self.reads == self.at or (isinstance(self.at, tuple) and self.reads in self.at):
+            self.trip()
+        return self.source.read()
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def _probe(tmp_path, make_camera=None, overrides=(), stop=None):
+    cfg = load_rig_config(overrides=["camera.synthetic.object=F1", *overrides])
+    rig = build_rig(cfg)
+    if make_camera is not None:
+        rig.camera = make_camera(rig)
+    writer = RunWriter(tmp_path, "fault")
+    result = run_probe(rig, writer=writer, stop=stop)
+    return rig, result, read_run(writer.path)
+
+
+def _assert_safe_and_recorded(rig, result, run, status):
+    gripper = rig.actuator.actuator
+    assert result.status == status and result.exit_code == EXIT_CODES[status]
+    assert not gripper.torque_on and gripper.lifecycle is Lifecycle.CLOSED
+    assert gripper.motor_opening_mm >= result.contact_mm - 1e-6  # open to contact or wider
+    assert run.start is not None and run.stop is not None and not run.torn
+    assert run.stop["status"] == status and run.stop["reason"] == result.reason
+    cut = [w for w in run.of("window") if not w["complete"]]
+    assert len(cut) == 1, "the window cut short is recorded"
+    frames = run.arrays(cut[0]["file"])["frames"]
+    assert 0 < frames.shape[0] < cut[0]["cycles"] * 15
+    return cut[0], frames
+
+
+def test_servo_stops_answering_mid_window(tmp_path):
+    def trip():
+        gripper = rig_box[0].actuator.actuator
+        gripper.config = dataclasses.replace(gripper.config, fail_after_calls=0)
+
+    rig_box = []
+
+    def camera(rig):
+        rig_box.append(rig)
+        return Tripwire(rig.camera, MID_WINDOW_0, trip)
+
+    rig, result, run = _probe(tmp_path, camera)
+    _assert_safe_and_recorded(rig, result, run, "device_fault")
+    assert "CommunicationError" in result.reason
+    assert result.safe_state, "the failed safe open is reported, not hidden"
+    assert "close" in rig.actuator.actuator.events
+
+
+def test_hardware_error_bit_mid_window(tmp_path):
+    rig_box = []
+
+    def trip():
+        gripper = rig_box[0].actuator.actuator
+        gripper.config = dataclasses.replace(gripper.config, fault_after_calls=0,
+                                             fault_names=("overheating", "electrical_shock"))
+
+    def camera(rig):
+        rig_box.append(rig)
+        return Tripwire(rig.camera, MID_WINDOW_0, trip)
+
+    rig, result, run = _probe(tmp_path, camera)
+    _assert_safe_and_recorded(rig, result, run, "device_fault")
+    assert "DeviceFaultError" in result.reason and "overheating" in result.reason
+
+
+def test_camera_stalls_mid_window(tmp_path):
+    def camera(rig):
+        renderer = SceneRenderer(rig.world.spec, rig.config.camera.synthetic.scene)
+        noise = np.random.default_rng(1)
+
+        def frame(_index):
+            image = renderer.render(renderer.pose(rig.world.snapshot(), rig.clock.now()), noise)
+            return cv2.cvtColor(np.clip(image, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+
+        capture = EmulatedCapture(rig.clock, fps=60.0, frame_fn=frame)
+        source = CameraSource("emulated", fps=60.0, stall_timeout_s=0.5, clock=rig.clock,
+                              capture_factory=lambda _device: capture)
+
+        def stall():
+            capture.stall = True
+
+        return Tripwire(source, MID_WINDOW_0, stall)
+
+    rig, result, run = _probe(tmp_path, camera)
+    _assert_safe_and_recorded(rig, result, run, "camera_fault")
+    assert "CameraFault" in result.reason and "no new frame" in result.reason
+
+
+def _sigint():
+    os.kill(os.getpid(), signal.SIGINT)
+
+
+def test_ctrl_c_once_finishes_the_cycle_then_opens(tmp_path):
+    stop = StopRequest()
+    with graded_sigint(stop):
+        rig, result, run = _probe(tmp_path, lambda rig: Tripwire(rig.camera, MID_WINDOW_0, _sigint), stop=stop)
+    window, frames = _assert_safe_and_recorded(rig, result, run, "operator_stop")
+    assert stop.level == 1 and "after cycle" in result.reason
+    assert frames.shape[0] % 15 == 0, "the window ends on a whole cycle"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_twice_stops_at_once(tmp_path):
+    stop = StopRequest()
+    with graded_sigint(stop):
+        rig, result, run = _probe(
+            tmp_path, lambda rig: Tripwire(rig.camera, (MID_WINDOW_0, MID_WINDOW_0 + 3), _sigint), stop=stop)
+    window, frames = _assert_safe_and_recorded(rig, result, run, "operator_stop")
+    assert stop.level == 2 and "stop now" in result.reason
+    assert frames.shape[0] % 15 != 0, "stopped inside the cycle"
+
+
+def test_no_contact_refuses_to_probe(tmp_path):
+    rig, result, run = _probe(tmp_path, overrides=["limits.min_opening_mm=70"])
+    assert result.status == "no_contact" and result.exit_code == EXIT_CODES["no_contact"]
+    assert result.windows == [] and run.of("window") == [] and run.stop["status"] == "no_contact"
+    assert not rig.actuator.actuator.torque_on
+
+
+def test_graded_sigint_is_a_no_op_outside_the_main_thread():
+    seen = []
+
+    def worker():
+        stop = StopRequest()
+        with graded_sigint(stop):
+            seen.append(signal.getsignal(signal.SIGINT))
+
+    thread = threading.Thread(target=worker)
+    thread.start()
+    thread.join()
+    assert seen == [signal.default_int_handler]

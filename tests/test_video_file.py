@@ -1,0 +1,64 @@
+"""Reading video files: grey conversion, 16-bit scaling, fps, clear errors."""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from palpate.sensing.base import FrameSource
+from palpate.sensing.errors import SourceError
+from palpate.sensing.video_file import VideoFileSource, read_video, to_grey_float
+
+
+def _write(path, frames_bgr, fps=25.0):
+    rows, cols = frames_bgr[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), fps, (cols, rows), isColor=True)
+    for f in frames_bgr:
+        writer.write(f)
+    writer.release()
+
+
+def test_colour_video_is_read_as_grey_with_a_note(tmp_path, caplog):
+    frames = [np.full((24, 32, 3), (10 * i, 100, 200), np.uint8) for i in range(6)]
+    path = tmp_path / "c.avi"
+    _write(path, frames, fps=25.0)
+    with caplog.at_level(logging.WARNING, logger="palpate.sensing.video_file"):
+        video, fps = read_video(path)
+    assert video.shape == (6, 24, 32) and video.dtype == np.float32
+    assert fps == pytest.approx(25.0)
+    expected = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)[0, 0] for f in frames]
+    np.testing.assert_allclose(video[:, 0, 0], expected, atol=1.5)
+    assert sum("converted to grey" in r.message for r in caplog.records) == 1
+
+
+def test_fps_override_scale_and_frame_limit(tmp_path):
+    path = tmp_path / "g.avi"
+    _write(path, [np.full((24, 32, 3), i * 20, np.uint8) for i in range(8)])
+    video, fps = read_video(path, fps=60.0, max_frames=5, scale=0.5)
+    assert video.shape == (5, 12, 16) and fps == 60.0
+    source = VideoFileSource(path, fps=50.0)
+    assert isinstance(source, FrameSource)
+    with source:
+        source.read()
+        frame = source.read()
+    assert frame.index == 1 and frame.t == pytest.approx(1 / 50.0)
+
+
+def test_sixteen_bit_frames_are_scaled_to_0_255():
+    grey, notes = to_grey_float(np.array([[0, 65535], [32768, 1000]], np.uint16))
+    np.testing.assert_allclose(grey, [[0, 255], [127.5, 3.89]], atol=0.01)
+    assert notes == ["16-bit frames scaled to 0..255 float"]
+
+
+def test_missing_unreadable_and_empty_files_are_source_errors(tmp_path):
+    with pytest.raises(SourceError, match="no such video file"):
+        read_video(tmp_path / "nope.mp4")
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\x00" * 100)
+    with pytest.raises(SourceError, match="junk.mp4"):
+        read_video(junk)
+    with pytest.raises(SourceError, match="read\\(\\) before open"):
+        VideoFileSource(junk).read()

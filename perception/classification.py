@@ -85,8 +85,10 @@ class TrainingSettings:
 
     Attributes
     ----------
-    classifier : {"logistic", "lda"}
-        Multinomial logistic regression or linear discriminant analysis.
+    classifier : {"lda", "logistic"}
+        Linear discriminant analysis (default: one covariance pooled over
+        all classes, so a class seen in few samples still gets a sensible
+        boundary) or multinomial logistic regression.
     regularization_c : float
         Inverse regularisation strength of the logistic regression.
     pca_components : int or float or None
@@ -100,7 +102,7 @@ class TrainingSettings:
         this, each group is held out once (leave one group out).
     """
 
-    classifier: Literal["logistic", "lda"] = "logistic"
+    classifier: Literal["lda", "logistic"] = "lda"
     regularization_c: float = field(default=10.0, metadata={"gt": 0})
     pca_components: int | float | None = None
     ridge_alphas: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)

@@ -35,8 +35,7 @@ def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    size = 2 * int(np.ceil(3.0 * sigma)) + 1  # +-3 sigma (OpenCV's own default reaches +-4 sigma)
-    return cv2.GaussianBlur(image, (size, size), sigma, borderType=cv2.BORDER_REPLICATE)
+    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

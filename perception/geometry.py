@@ -151,10 +151,14 @@ def phase_aligned(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.real(amplitude * np.exp(-1j * phi))
 
 
-def affine_fit(field_xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least-squares affine model ``V(x) = A x + b`` of a motion field over a mask.
+def affine_fit(field_xy: np.ndarray, mask: np.ndarray, *, robust_iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Robust weighted least-squares affine model ``V(x) = A x + b`` of a motion field over a mask.
 
-    Weights are the vectors' lengths, so still pixels count little.
+    Weights start as the square root of the vectors' lengths (still pixels
+    count little); ``robust_iterations`` reweightings with a Cauchy weight
+    of the residual (scale: 2 x the median absolute residual) then discount
+    pixels the affine deformation does not explain, such as rigid jaws that
+    move as a whole.
 
     Returns
     -------
@@ -165,9 +169,16 @@ def affine_fit(field_xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.n
     """
     y, x = np.nonzero(mask)
     v = field_xy[mask]
-    w = np.sqrt(np.hypot(v[:, 0], v[:, 1]))
+    base = np.sqrt(np.hypot(v[:, 0], v[:, 1]))
     design = np.column_stack([x, y, np.ones_like(x)]).astype(np.float64)
-    coef, *_ = np.linalg.lstsq(design * w[:, None], v * w[:, None], rcond=None)
+    w = base
+    for iteration in range(robust_iterations + 1):
+        coef, *_ = np.linalg.lstsq(design * w[:, None], v * w[:, None], rcond=None)
+        if iteration == robust_iterations:
+            break
+        residual = np.hypot(*(v - design @ coef).T)
+        scale = 2.0 * float(np.median(residual)) + 1e-12
+        w = base / np.sqrt(1.0 + (residual / scale) ** 2)
     return coef[:2].T, coef[2]
 
 

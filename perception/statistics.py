@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from palpate.perception.decomposition import COMPONENTS, UnitFields, decompose
+from palpate.perception.decomposition import COMPONENTS, UnitFields
 from palpate.perception.errors import InputError
 
 __all__ = [
@@ -276,7 +276,3 @@ def periodic_energy(fit: HarmonicFit, mask: np.ndarray) -> tuple[float, float]:
     snr = energy / noise if noise > 0 else (math.inf if energy > 0 else 0.0)
     return energy, snr
 
-
-def decomposed_amplitudes(fit: HarmonicFit, fields: UnitFields, k: int = 1) -> dict[str, np.ndarray]:
-    """Complex amplitude of harmonic k of each decomposed field, shape (rows, cols) each."""
-    return decompose(fit.amplitude(k), fields)

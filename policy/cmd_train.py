@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output folder (default: <table folder>/training)")
     parser.add_argument("--features", default=DEFAULT_FEATURE_SET, choices=sorted(FEATURE_SETS),
                         help=f"feature set (default {DEFAULT_FEATURE_SET}; 'paper' = the normalized statistics only)")
-    parser.add_argument("--classifier", default="logistic", choices=("logistic", "lda"))
+    parser.add_argument("--classifier", default="lda", choices=("lda", "logistic"),
+                        help="linear discriminant analysis (default) or logistic regression")
     parser.add_argument("--pca-components", type=float, default=None,
                         help="components kept: a count, or a variance fraction in (0, 1) (default all)")
     parser.add_argument("--fill-object", default=None,

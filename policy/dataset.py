@@ -447,7 +447,7 @@ class GenerationSettings:
     period_frames: float = 243 / 16
     fps: float = 60.0
     amplitude_mm: float = 3.0
-    drive_stiffness_n_per_mm: float | None = 5.0
+    drive_stiffness_n_per_mm: float | None = None
     amplitude_jitter: float = 0.15
     position_jitter: float = 0.06
     tilt_range_deg: float = 10.0

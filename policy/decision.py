@@ -233,7 +233,7 @@ def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None)
         else:
             closing = settings.rigid_closing_mm if category == "rigid" else findings.probed_amplitude_mm
             closing, graspable = min(closing, cap), True
-        effort = _effort_at(x, y, closing) if sensed else math.nan
+        effort = lift if graspable and sensed else (_effort_at(x, y, closing) if sensed else math.nan)
         if category == "rigid":
             reason = "rigid: no visible deformation at the largest amplitude and gain"
         else:

@@ -72,7 +72,7 @@ def _fig_slice(plt, result: AnalysisResult, path: Path, settings_filter) -> None
         ax.set_title(title)
         ax.set_xlabel("frame n")
     axes[0].set_ylabel(f"row v (column u = {col})")
-    fig.suptitle("Fig. 6: spatio-temporal slice")
+    fig.suptitle("Fig. 6: spatio-temporal slice", y=1.03)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 

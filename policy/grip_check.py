@@ -154,9 +154,8 @@ def grip_check(
         clock.sleep(1.0 / rate_hz)
         held = actuator.read_state()
         actuator.command_opening(max(held.opening_mm, contact.opening_mm - target))
-        for state in settle(actuator, clock, settings.hold_s):
+        for state in settle(actuator, clock, settings.hold_s):  # holding, not pressing: no crush test here
             out.trace.append((clock.now(), actuator.last_command_mm, state.opening_mm, state.effort))
-            pressing_done(state)
         press = np.asarray(out.trace[start:], dtype=float).reshape(-1, 4)
         closing = float(contact.opening_mm - np.nanmin(press[:, 2]))
         peak_effort = float(np.nanmax(press[:, 3])) if np.isfinite(press[:, 3]).any() else math.nan

@@ -12,6 +12,7 @@ opening or wider, then torque off) even when one step fails.
 from __future__ import annotations
 
 import logging
+import time
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,6 +49,7 @@ __all__ = [
     "Rig",
     "build_rig",
     "build_clock",
+    "ElapsedClock",
     "DRIVER_BUILDERS",
     "load_rig_config",
     "parse_rig_config",
@@ -378,13 +380,23 @@ def _build_camera(section: CameraSection, clock: Clock, world: Any) -> FrameSour
                         max_stale_frames=o.max_stale_frames, clock=clock)
 
 
+class ElapsedClock(MonotonicClock):
+    """Monotonic wall time in s since the clock was made (so a run's times start near 0)."""
+
+    def __init__(self) -> None:
+        self._origin = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._origin
+
+
 def build_clock(kind: str) -> Clock:
-    """``simulated`` -> :class:`~palpate.mocks.clock.SimulatedClock`, ``realtime`` -> monotonic wall time."""
+    """``simulated`` -> :class:`~palpate.mocks.clock.SimulatedClock`, ``realtime`` -> :class:`ElapsedClock`."""
     if kind == "simulated":
         from palpate.mocks.clock import SimulatedClock
 
         return SimulatedClock()
-    return MonotonicClock()
+    return ElapsedClock()
 
 
 def build_rig(

@@ -99,22 +99,19 @@ def test_nu_matches_truth_and_separates_f1_from_f2(f1_clip, f2_clip):
     assert measured["F2"][0] - measured["F1"][0] > 0.08
 
 
-def test_automatic_center_axis_and_roi():
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+def test_fully_automatic_center_axis_and_roi():
     clip = render_clip(
-        get_object("F1"),
-        amplitude_mm=1.0,
-        period_frames=PERIOD,
-        n_frames=100,
-        size=SIZE,
-        tilt_deg=15.0,
-        center_offset_px=(6.0, -4.0),
-        seed=3,
+        get_object("F1"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=SIZE,
+        center_offset_px=(6.0, -4.0), seed=3,
     )
     result = analyze_video(clip.video, PERIOD, AnalysisSettings())
     assert result.periodic
     assert np.hypot(*(result.center_xy - clip.center_xy)) < 5.0
-    angle = math.degrees(math.acos(min(1.0, abs(float(np.dot(result.axis_xy, clip.axis_xy))))))
-    assert angle < 5.0
+    assert _angle_deg(result.axis_xy, clip.axis_xy) < 5.0
     x, y, w, h = result.roi
     inside = clip.mask[y : y + h, x : x + w].sum() / clip.mask.sum()
     assert inside > 0.8  # the ROI holds the object

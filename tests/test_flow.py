@@ -52,12 +52,12 @@ def test_lk_confidence_is_zero_on_flat_regions_and_flow_stays_finite(rng):
 
 def test_lk_informed_initialisation_reaches_a_large_motion_with_one_level(rng):
     image = _texture(rng, blur=3.0)
-    video = np.stack([image, _shift(image, 4.0, 0.0), _shift(image, 8.0, 0.0)])
+    video = np.stack([image, _shift(image, 7.0, 0.0), _shift(image, 14.0, 0.0)])
     cold = estimate_flow(video, "lk", levels=1, informed_init=False)
     warm = estimate_flow(video, "lk", levels=1, informed_init=True)
     inner = (slice(20, -20), slice(20, -20))
-    err_cold = np.abs(cold.flow[1][inner][..., 0] - 4.0).mean()
-    err_warm = np.abs(warm.flow[1][inner][..., 0] - 4.0).mean()
+    err_cold = np.abs(cold.flow[1][inner][..., 0] - 7.0).mean()  # 5 steps of at most 1 px cannot reach 7 px
+    err_warm = np.abs(warm.flow[1][inner][..., 0] - 7.0).mean()
     assert err_warm < 0.2 < err_cold
 
 

@@ -1,4 +1,4 @@
-"""``palpate simulate`` and ``palpate demo``: outputs, lossless video, bad input, atomic writes."""
+"""``palpate simulate``: outputs, lossless video, bad input, atomic writes."""
 
 from __future__ import annotations
 
@@ -109,11 +109,3 @@ def test_failure_midway_leaves_nothing(tmp_path, monkeypatch, capsys) -> None:
     assert "disk full" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []  # neither the staging folder nor the created parents remain
 
-
-def test_demo_prints_what_it_made(tmp_path, capsys) -> None:
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--frames", "6", "--size", "64x48"]) == 0
-    text = capsys.readouterr().out
-    assert "object F2" in text and str(out) in text
-    meta = yaml.safe_load((out / "meta.yaml").read_text())
-    assert meta["object"] == "F2" and meta["frames"] == 6

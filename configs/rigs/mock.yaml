@@ -90,7 +90,7 @@ decision:
   fragile_margin: 0.5
 
 analysis:                    # palpate.perception.pipeline.AnalysisSettings
-  flow: dis
+  flow: lk
   n_harmonics: 2             # the raised cosine lives at the fundamental (and a little at 2/T) ...
   filter:
     max_harmonic: 2          # ... so aliased mains flicker at higher harmonics is not amplified

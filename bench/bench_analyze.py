@@ -34,13 +34,14 @@ def main() -> None:
     duration = args.frames / args.fps
     print(f"clip: F1, {args.frames} frames of {cols}x{rows} at {args.fps:g} fps = {duration:.2f} s "
           f"(rendered in {render_s:.1f} s, not timed)")
-    print(f"{'flow':<6}{'analysis s':>12}{'x duration':>12}{'goal':>8}{'nu':>8}{'periodic':>10}")
+    print(f"{'flow':<6}{'analysis s':>12}{'x duration':>12}{'goal':>8}{'nu':>8}{'periodic':>10}  stages s")
     for method, goal in (("lk", 1.0), ("dis", 0.5)):
         t0 = time.perf_counter()
         result = analyze_video(clip.video, period, AnalysisSettings(flow=method))
         elapsed = time.perf_counter() - t0
         nu = f"{result.nu:.3f}" if result.nu is not None else "-"
-        print(f"{method:<6}{elapsed:>12.2f}{elapsed / duration:>12.2f}{goal:>8.1f}{nu:>8}{str(result.periodic):>10}")
+        stages = " ".join(f"{k}={v:.1f}" for k, v in result.timings.items())
+        print(f"{method:<6}{elapsed:>12.2f}{elapsed / duration:>12.2f}{goal:>8.1f}{nu:>8}{str(result.periodic):>10}  {stages}")
 
 
 if __name__ == "__main__":

@@ -20,19 +20,10 @@ from pathlib import Path
 from palpate.policy.batch import run_batch
 from palpate.policy.dataset import GenerationSettings, generate_dataset
 
-OBJECTS = ("C1", "C2", "C3", "C4", "B1", "B2", "T1")
-
-
 def _dataset(root: Path, videos: int) -> float:
-    """Render ``videos`` Table I-sized trials (one fill level each); returns seconds spent."""
+    """Render ``videos`` Table I-sized trials of the toy T1 (each its own pose and lighting); seconds spent."""
     start = time.perf_counter()
-    for i in range(videos):
-        settings = GenerationSettings(objects=(OBJECTS[i % len(OBJECTS)],), trials=1, seed=i)
-        generate_dataset(root / f"part{i}", settings)
-    # keep one trial per object (the first fill level) so the batch sees exactly `videos` trials
-    for part in sorted(root.glob("part*")):
-        for trial in sorted(part.iterdir())[1:]:
-            shutil.rmtree(trial)
+    generate_dataset(root, GenerationSettings(objects=("T1",), trials=videos))
     return time.perf_counter() - start
 
 

@@ -1,7 +1,9 @@
 """Benchmark: the matched filter on a 243x480x640 float32 clip vs a bare scipy rfftn+irfftn.
 
 Each variant runs in its own subprocess so its peak memory (ru_maxrss, and
-tracemalloc's peak of Python/numpy allocations) is its own.  Prints a table.
+tracemalloc's peak of Python/numpy allocations) is its own; "RSS over
+input" is the peak above the process with its input clip loaded.  Best time
+of ``--repeat`` runs (the machine is shared).  Prints a table.
 
     .venv/bin/python bench/bench_filter.py [--frames 243 --rows 480 --cols 640 --repeat 2]
 """
@@ -23,7 +25,9 @@ def _run_variant(variant: str, shape: tuple[int, int, int], repeat: int) -> dict
 
     from palpate.perception.matched_filter import FilterSettings, matched_filter
 
-    video = np.random.default_rng(0).normal(128, 10, shape).astype(np.float32)
+    video = np.random.default_rng(0).standard_normal(shape, dtype=np.float32)
+    video *= 10.0
+    video += 128.0
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     settings = FilterSettings()  # Table I
     best = float("inf")
@@ -55,7 +59,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=243)
     parser.add_argument("--rows", type=int, default=480)
     parser.add_argument("--cols", type=int, default=640)
-    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--variant", choices=("bare", "filter"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     shape = (args.frames, args.rows, args.cols)

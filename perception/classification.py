@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from scipy.special import expit
 from scipy.stats import spearmanr
 
 from palpate.perception.errors import InputError
@@ -416,7 +417,7 @@ def fit_model(
 
 def _softmax(scores: np.ndarray) -> np.ndarray:
     if scores.shape[1] == 1:  # two classes: one score for the second class
-        p1 = 1.0 / (1.0 + np.exp(-scores[:, 0]))
+        p1 = expit(scores[:, 0])
         return np.column_stack([1.0 - p1, p1])
     shifted = scores - scores.max(axis=1, keepdims=True)
     e = np.exp(shifted)

@@ -15,17 +15,18 @@ each over the total flow, in the paper's per-frame form
 so nu enters in both forms.  All eight are ratios, immune to the magnitude
 of the deflection, the camera distance and the brightness.
 
-``extended`` (default): ``paper`` plus two cues that are also invariant to
-scale and brightness: ``log_roi_aspect``, the log of the region's extent
-along the axis a over its extent across it (the object's proportions), and
-``log10_snr``, the periodic flow's SNR (how well the surface texture
-carries the motion).  On the simulator the paper's eight ratios alone
-cannot separate a cup whose fill sweeps its bulge across the other cups'
-(C2) from those cups; the proportions and the texture cue can.
+``extended`` (default): ``paper`` plus two dimensionless cues that do not
+change with the camera distance: ``log_roi_aspect``, the log of the
+object's extent along the axis a over its extent across it (its
+proportions, from the ROI), and ``log10_snr``, the periodic flow's SNR (how
+well the surface texture carries the motion).  On the simulator the
+paper's eight ratios alone cannot separate a cup whose fill sweeps its
+bulge across the other cups' (C2) from those cups; the proportions and
+the texture cue can.
 
-``extended+magnitude`` adds the log10 of the absolute flow and of the
-periodic flow energy per unit gain: softness, which does depend on the
-stimulus and on the camera distance.
+``extended+magnitude`` adds ``log10_relative_flow`` (mean |V| per unit gain
+over the object's size: a strain rate) and the log10 of the periodic flow
+energy per unit gain: softness, which depends on the stimulus.
 """
 
 from __future__ import annotations
@@ -111,7 +112,6 @@ _DERIVED: dict[str, Callable[[Mapping], float]] = {
     "log_roi_aspect": _roi_aspect,
     "log10_snr": _log10_of("snr"),
     "log10_relative_flow": _relative_flow,
-    "log10_abs_flow_per_unit_gain": _log10_of("abs_flow_per_unit_gain_px_per_frame"),
     "log10_energy_per_unit_gain2": _log10_of("energy_per_unit_gain2"),
 }
 
@@ -120,7 +120,7 @@ _EXTENDED = _NORMALIZED + ("log_roi_aspect", "log10_snr")
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "paper": _NORMALIZED,
     "extended": _EXTENDED,
-    "extended+magnitude": _EXTENDED + ("log10_abs_flow_per_unit_gain", "log10_energy_per_unit_gain2"),
+    "extended+magnitude": _EXTENDED + ("log10_relative_flow", "log10_energy_per_unit_gain2"),
 }
 #: the set ``palpate train`` uses unless told otherwise
 DEFAULT_FEATURE_SET = "extended"

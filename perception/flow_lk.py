@@ -34,8 +34,35 @@ def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ix, iy
 
 
+_PYR_VARIANCE = 1.0  # variance (px^2, at the finer level) of pyrDown's 5-tap Gaussian
+
+
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+    """Gaussian window of std ``sigma`` px: wide windows are computed on a reduced copy.
+
+    For ``sigma`` >= 3 the image is reduced with ``pyrDown`` (each halving
+    contributes its own Gaussian smoothing), blurred with the remaining width
+    there, and interpolated back exactly onto the full grid (reduced pixel i
+    sits on full pixel 2^k i).  The window is smooth, so nothing aliases, and
+    it costs a fraction of a full-size 8-sigma kernel.
+    """
+    levels = 0
+    variance = 0.0
+    small = image
+    while sigma * sigma - variance - (4**levels) * _PYR_VARIANCE >= (2.0 * 2**levels) ** 2 and min(small.shape) >= 32:
+        variance += (4**levels) * _PYR_VARIANCE
+        small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
+        levels += 1
+    rest = np.sqrt(max(sigma * sigma - variance, 0.0)) / 2**levels
+    if rest > 0.3:
+        small = cv2.GaussianBlur(small, (0, 0), rest, borderType=cv2.BORDER_REPLICATE)
+    if levels == 0:
+        return small
+    scale = 1.0 / 2**levels
+    transform = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
+    rows, cols = image.shape
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # transform maps full-grid pixels to reduced ones
+    return cv2.warpAffine(small, transform, (cols, rows), flags=flags, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -140,32 +167,46 @@ def lucas_kanade_pair(
         if init.shape != i0.shape + (2,):
             raise InputError(f"lucas_kanade_pair: init must be {i0.shape + (2,)}, got {init.shape}")
         flow = _resize_flow(np.nan_to_num(init), coarse_shape)
-    sxx = sxy = syy = None
+    u, v = np.ascontiguousarray(flow[..., 0]), np.ascontiguousarray(flow[..., 1])
     for level in range(count - 1, -1, -1):
         a, b = pyramid[level]
-        if flow.shape[:2] != a.shape:
-            flow = _resize_flow(flow, a.shape)
+        if u.shape != a.shape:
+            resized = _resize_flow(np.dstack([u, v]), a.shape)
+            u, v = np.ascontiguousarray(resized[..., 0]), np.ascontiguousarray(resized[..., 1])
         ax, ay = _gradients(a)
         rows, cols = a.shape
-        grid = np.dstack(np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32)))
+        gx, gy = np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32))
+        ridge = None
         for _ in range(iterations):
-            warped = cv2.remap(b, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            warped = cv2.remap(b, gx + u, gy + v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             wx, wy = _gradients(warped)
-            ix = 0.5 * (ax + wx)
-            iy = 0.5 * (ay + wy)
+            ix = cv2.addWeighted(ax, 0.5, wx, 0.5, 0.0)
+            iy = cv2.addWeighted(ay, 0.5, wy, 0.5, 0.0)
             sxx, sxy, syy = _tensor(ix, iy, sigma)
-            ridge = np.float32(regularization * float(np.mean(sxx + syy)) + 1e-12)
-            sxx_r, syy_r = sxx + ridge, syy + ridge
-            inv_det = 1.0 / (sxx_r * syy_r - sxy * sxy)
+            if ridge is None:
+                ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
+            sxx += ridge
+            syy += ridge
+            inv_det = sxx * syy
+            inv_det -= sxy * sxy
+            np.reciprocal(inv_det, out=inv_det)
             it = warped - a
             bx = _blur(ix * it, sigma)
             by = _blur(iy * it, sigma)
-            du = np.clip((sxy * by - syy_r * bx) * inv_det, -max_step, max_step)
-            dv = np.clip((sxy * bx - sxx_r * by) * inv_det, -max_step, max_step)
-            flow[..., 0] += du
-            flow[..., 1] += dv
-            if float(np.mean(np.abs(du)) + np.mean(np.abs(dv))) < tolerance:
+            du = sxy * by
+            du -= syy * bx
+            du *= inv_det
+            np.clip(du, -max_step, max_step, out=du)
+            dv = sxy * bx
+            dv -= sxx * by
+            dv *= inv_det
+            np.clip(dv, -max_step, max_step, out=dv)
+            u += du
+            v += dv
+            if float(np.abs(du[::4, ::4]).mean() + np.abs(dv[::4, ::4]).mean()) < tolerance:
                 break
-    confidence = _min_eigenvalue(sxx, sxy, syy)
+    # the tensor of the last iteration at full resolution, without the ridge
+    confidence = _min_eigenvalue(sxx - ridge, sxy, syy - ridge)
     confidence[confidence < min_eigenvalue] = 0.0
+    flow = np.dstack([u, v])
     return flow, confidence

@@ -7,15 +7,14 @@ rows ``y .. y+h-1``.
 
 p and a come from the affine model of the periodic motion (p: its
 stagnation point, refined from the least-squares intersection of the motion
-lines; a: its direction of strongest strain).  The estimators work on the *harmonic amplitude* of the flow (the
-complex 2-vector ``C(x)`` of the flow's component at the stimulus frequency
-1/T, see :func:`palpate.perception.statistics.harmonic_fit`), so noise that
-is not periodic has little weight.
+lines; a: its direction of strongest strain).  The estimators work on the
+*harmonic amplitude* of the flow (the complex 2-vector ``C(x)`` of the
+flow's component at the stimulus frequency 1/T, see
+:func:`palpate.perception.statistics.fit_harmonics`), so noise that is not
+periodic has little weight.
 """
 
 from __future__ import annotations
-
-import logging
 
 import numpy as np
 from scipy import ndimage
@@ -33,9 +32,6 @@ __all__ = [
     "roi_mask",
     "mask_bounding_box",
 ]
-
-log = logging.getLogger(__name__)
-
 
 def least_squares_focus(
     points_xy: np.ndarray, directions_xy: np.ndarray, weights: np.ndarray | None = None

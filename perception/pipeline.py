@@ -3,8 +3,9 @@
 Steps (seed 000, Sects. IV-V): optional trimming to whole cycles, optional
 temporal taper and CLAHE, the matched filter with gain G, dense flow,
 projection of the flow on the stimulus harmonics, the ROI (automatic: where
-the flow is periodic), p and a (automatic: least-squares convergence point
-and principal axis of the periodic flow), the four decomposed fields, their
+the flow is periodic), p and a (automatic: the point the periodic flow
+converges to and its principal strain axis, see
+:mod:`palpate.perception.geometry`), the four decomposed fields, their
 per-frame and cycle-averaged statistics, nu, E and SNR.
 
 E and SNR (DESIGN.md definitions) are reported twice: ``energy``/``snr`` of
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -141,7 +143,8 @@ class AnalysisResult:
     ``abs_flow`` (mean ``|V|`` over ROI and frames, px/frame, amplified) and
     ``abs_flow_per_gain`` (divided by G), ``energy`` (E, px^2/frame^2) and
     ``energy_per_gain2``, ``snr``, ``center_xy``, ``axis_xy``, ``roi``,
-    ``period_frames``, ``gain``, ``frames_used``, ``periodic``, ``note``.
+    ``period_frames``, ``gain``, ``frames_used``, ``periodic``, ``note``;
+    ``timings`` gives the seconds spent per stage.
     """
 
     periodic: bool
@@ -165,6 +168,7 @@ class AnalysisResult:
     frames_used: int
     flow_method: str
     note: str
+    timings: dict[str, float]
     mask: np.ndarray
     frame_stats: FrameStatistics
     video: np.ndarray = field(repr=False)
@@ -267,19 +271,29 @@ def analyze_video(
     -------
     AnalysisResult
     """
+    clock = time.perf_counter
+    timings: dict[str, float] = {}
+    start = clock()
     clip = validate_clip(video, period_frames)
     period = float(period_frames)
     g = settings.filter.gain if gain is None else float(gain)
     if not math.isfinite(g) or g <= 0:
         raise InputError(f"gain must be a finite number > 0, got {gain}")
     if settings.trim_to_cycles:
-        clip = clip[: whole_cycle_length(clip.shape[0], period)]
+        keep = whole_cycle_length(clip.shape[0], period, min_cycles=MIN_PERIODS)
+        if keep < clip.shape[0]:
+            log.info("using %d of %d frames (%.2f whole cycles)", keep, clip.shape[0], keep / period)
+        clip = clip[:keep]
     prepared = clip
     if settings.clahe:
         prepared = clahe(prepared, clip_limit=settings.clahe_clip_limit, tile_grid=settings.clahe_tiles)
     if settings.taper_fraction > 0:
         prepared = temporal_taper(prepared, settings.taper_fraction)
+    timings["prepare"] = clock() - start
+    start = clock()
     filtered = matched_filter(prepared, period, settings.filter, gain=g) if settings.apply_filter else prepared
+    timings["filter"] = clock() - start
+    start = clock()
     flow_params = dict(settings.flow_params)
     if settings.flow in ("dis", "farneback"):
         sample = filtered.reshape(-1)[:: max(1, filtered.size // 1_000_000)]
@@ -287,11 +301,17 @@ def analyze_video(
         flow_params.setdefault("low", float(low))
         flow_params.setdefault("high", float(high))
     flow = estimate_flow(filtered, settings.flow, informed_init=settings.informed_init, **flow_params)
+    timings["flow"] = clock() - start
+    start = clock()
     fit = fit_harmonics(flow.flow, period, settings.n_harmonics)
     shape = clip.shape[1:]
     confident = flow.confidence.mean(axis=0) >= settings.min_confidence
     notes = []
+    timings["harmonics"] = clock() - start
+    start = clock()
     detection = _detect(prepared, period, settings) if settings.apply_filter else _energy_maps(fit)
+    timings["detection"] = clock() - start
+    start = clock()
 
     if roi is None:
         region = geometry.periodic_region(
@@ -340,11 +360,15 @@ def analyze_video(
     else:
         axis = np.asarray(axis_xy, np.float64).reshape(2)
         axis = axis / max(float(np.hypot(*axis)), 1e-300)
+    rx, ry, rw, rh = roi
+    if not (rx <= center[0] <= rx + rw and ry <= center[1] <= ry + rh):
+        notes.append("p lies outside the ROI: the periodic motion does not converge to a point inside it")
     fields = unit_fields(shape, center, axis)
     frames = frame_statistics(flow.flow, fields, mask)
     normalized = normalized_statistics(frames)
     normalized_cycle = cycle_averaged_statistics(fit, fields, mask)
     abs_flow = float(frames.total_abs.mean())
+    timings["statistics"] = clock() - start
     if not periodic:
         notes.append(
             f"no periodic motion at T={period:.3f} frames (E/G^2={energy / g**2:.3g} px^2/frame^2, "
@@ -373,6 +397,7 @@ def analyze_video(
         frames_used=int(clip.shape[0]),
         flow_method=settings.flow,
         note="; ".join(notes),
+        timings=timings,
         mask=mask,
         frame_stats=frames,
         video=clip,

@@ -19,7 +19,9 @@ __all__ = ["whole_cycle_length", "trim_to_cycles", "temporal_taper", "clahe", "t
 log = logging.getLogger(__name__)
 
 
-def whole_cycle_length(n_frames: int, period_frames: float, *, tolerance_frames: float = 0.1) -> int:
+def whole_cycle_length(
+    n_frames: int, period_frames: float, *, tolerance_frames: float = 0.1, min_cycles: int = 1
+) -> int:
     """The longest clip length ``<= n_frames`` that holds (nearly) a whole number of cycles.
 
     The number of cycles ``m`` is chosen as the largest one whose length
@@ -35,6 +37,8 @@ def whole_cycle_length(n_frames: int, period_frames: float, *, tolerance_frames:
         Period T in frames (> 0).
     tolerance_frames : float
         Accepted difference between ``m * T`` and an integer, frames.
+    min_cycles : int
+        Never keep fewer cycles than this (when available).
 
     Returns
     -------
@@ -46,7 +50,7 @@ def whole_cycle_length(n_frames: int, period_frames: float, *, tolerance_frames:
     m_max = int(math.floor(n_frames / period_frames + 1e-9))
     if m_max < 1:
         raise InputError(f"{n_frames} frames hold less than one period of {period_frames:.3f} frames")
-    candidates = range(m_max, max(1, m_max // 2) - 1, -1)
+    candidates = range(m_max, max(1, min(min_cycles, m_max), m_max // 2) - 1, -1)
     best_m, best_err = m_max, float("inf")
     for m in candidates:
         length = m * period_frames

@@ -193,14 +193,20 @@ def frame_statistics(flow: np.ndarray, fields: UnitFields, mask: np.ndarray) -> 
     if not np.any(mask):
         raise InputError("frame_statistics: the mask is empty")
     rows, cols = np.nonzero(mask)
-    v = flow[:, rows, cols, :].astype(np.float64)  # (n, m, 2)
-    picked = UnitFields(*(f[rows, cols][None] for f in fields.as_dict().values()))
-    parts = {name: v[..., 0] * f[0, :, 0] + v[..., 1] * f[0, :, 1] for name, f in picked.as_dict().items()}
-    return FrameStatistics(
-        signed={k: p.mean(axis=1) for k, p in parts.items()},
-        absolute={k: np.abs(p).mean(axis=1) for k, p in parts.items()},
-        total_abs=np.hypot(v[..., 0], v[..., 1]).mean(axis=1),
-    )
+    u = flow[:, rows, cols, 0].astype(np.float32, copy=False)  # (n, m)
+    v = flow[:, rows, cols, 1].astype(np.float32, copy=False)
+    count = float(len(rows))
+    signed, absolute = {}, {}
+    part = np.empty_like(u)
+    for name, f in fields.as_dict().items():
+        fx, fy = f[rows, cols, 0], f[rows, cols, 1]
+        np.multiply(u, fx, out=part)
+        part += v * fy
+        signed[name] = part.sum(axis=1, dtype=np.float64) / count
+        np.abs(part, out=part)
+        absolute[name] = part.sum(axis=1, dtype=np.float64) / count
+    np.hypot(u, v, out=part)
+    return FrameStatistics(signed=signed, absolute=absolute, total_abs=part.sum(axis=1, dtype=np.float64) / count)
 
 
 def running_mean(values: np.ndarray) -> np.ndarray:

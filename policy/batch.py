@@ -31,7 +31,6 @@ import hashlib
 import io
 import json
 import logging
-import math
 import multiprocessing
 import os
 import tempfile
@@ -40,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from palpate.policy.config import to_plain
-from palpate.policy.dataset import Trial, discover_trials
+from palpate.policy.dataset import LABELS_FILE, Trial, discover_trials
 
 __all__ = [
     "LABEL_COLUMNS",
@@ -174,7 +173,7 @@ def _atomic_write(path: Path, text: str) -> None:
 def _fingerprint(trial: Trial, settings_plain: object, version: str) -> str:
     stat = trial.video.stat()
     digest = hashlib.sha256()
-    digest.update((trial.folder / "labels.yaml").read_bytes())
+    digest.update((trial.folder / LABELS_FILE).read_bytes())
     digest.update(json.dumps([str(trial.video.name), stat.st_size, stat.st_mtime_ns, settings_plain, version],
                              sort_keys=True, default=str).encode())
     return digest.hexdigest()
@@ -356,7 +355,7 @@ def _cell(value: object) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else repr(value))
+        return repr(value)  # shortest text that reads back to the same float
     return str(value)
 
 

@@ -54,7 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--center", type=lambda t: _pair(t, "--center"), metavar="X,Y", help="centre p, px")
     parser.add_argument("--axis", type=lambda t: _pair(t, "--axis"), metavar="DX,DY", help="axis a")
     parser.add_argument("--roi", type=_roi, metavar="x,y,w,h", help="region of interest, px")
-    parser.add_argument("--scale", type=float, default=1.0, help="resize frames by this factor (0..1] first")
+    parser.add_argument(
+        "--scale", type=float, default=1.0,
+        help="resize frames by this factor (0..1] first; --center/--roi and the reported p/ROI stay in file px, "
+        "flow magnitudes are in resized px/frame",
+    )
     parser.add_argument("--max-frames", type=int, help="read at most this many frames")
     parser.add_argument("--out", type=Path, metavar="DIR", help="write Figs 5-9 as PNG into DIR")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -86,11 +90,14 @@ def run(args: argparse.Namespace) -> int:
     center = None if args.center is None else tuple(v * args.scale for v in args.center)
     result = analyze_video(video, period, settings, gain=args.gain, center_xy=center, axis_xy=args.axis, roi=roi)
     summary = result.summary()
+    if args.scale != 1.0:  # points and ROI back in the file's pixels; flow stays in resized px/frame
+        summary["center_xy"] = [v / args.scale for v in summary["center_xy"]]
+        summary["roi_xywh"] = [round(v / args.scale) for v in summary["roi_xywh"]]
     summary.update(video=str(args.video), fps=fps, scale=args.scale)
     if args.out:
         from palpate.policy.figures_analysis import write_analysis_figures
 
-        summary["figures"] = [str(p) for p in write_analysis_figures(result, args.out)]
+        summary["figures"] = [str(p) for p in write_analysis_figures(result, args.out, settings.filter)]
     if args.json:
         print(json.dumps(summary))
     else:

@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from palpate.mocks.gripper import MockGripperConfig
 from palpate.policy.config import ConfigError
 from palpate.policy.probe import StopRequest, graded_sigint, run_probe
 from palpate.policy.records import RunWriter, to_json
@@ -26,7 +25,6 @@ from palpate.policy.rig import (
     ActuatorSection,
     CameraSection,
     RigConfig,
-    SyntheticCameraSection,
     build_rig,
     default_rig_path,
     load_rig_config,
@@ -63,16 +61,32 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 
 def _dry_run_config(cfg: RigConfig, obj: str | None, fill: int | None) -> RigConfig:
-    """The same limits and probe settings on the mock rig (simulated gripper, camera and clock)."""
+    """This rig's limits, motion and timing on the mock rig (simulated gripper, camera and clock).
+
+    Effort thresholds are in the real device's unit, which the mock gripper
+    (newtons) does not share: those few settings, the decision rules and the
+    scene come from the shipped mock rig; every limit, amplitude, speed,
+    period and window setting stays this rig's own.
+    """
     if cfg.actuator.driver == "mock" and cfg.camera.source == "synthetic":
         return cfg
+    mock = load_rig_config()
     low = 0.0 if cfg.limits.min_opening_mm is None else max(0.0, cfg.limits.min_opening_mm - 1.0)
     high = 200.0 if cfg.limits.max_opening_mm is None else cfg.limits.max_opening_mm + 1.0
-    mock = MockGripperConfig(min_opening_mm=low, max_opening_mm=high, initial_opening_mm=high - 1.0)
-    camera = CameraSection(source="synthetic", synthetic=SyntheticCameraSection(object=obj or "F1", fill=fill))
-    limits = dataclasses.replace(cfg.limits, effort_unit="N", max_effort=None)
-    return dataclasses.replace(cfg, actuator=ActuatorSection(driver="mock", mock=mock), camera=camera,
-                               limits=limits, clock="simulated")
+    gripper = dataclasses.replace(mock.actuator.mock, min_opening_mm=low, max_opening_mm=high,
+                                  initial_opening_mm=high - 1.0)
+    scene = dataclasses.replace(mock.camera.synthetic, object=obj or mock.camera.synthetic.object, fill=fill,
+                                fps=cfg.camera.fps)
+    probe = dataclasses.replace(
+        cfg.probe,
+        contact=dataclasses.replace(cfg.probe.contact, effort_threshold=mock.probe.contact.effort_threshold),
+        damage=dataclasses.replace(cfg.probe.damage, effort_tolerance=mock.probe.damage.effort_tolerance),
+    )
+    return dataclasses.replace(
+        cfg, actuator=ActuatorSection(driver="mock", mock=gripper), camera=CameraSection(synthetic=scene),
+        limits=dataclasses.replace(cfg.limits, effort_unit="N", max_effort=mock.limits.max_effort),
+        clock="simulated", probe=probe, decision=mock.decision,
+    )
 
 
 def _fmt(value: Any, spec: str) -> str:

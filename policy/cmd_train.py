@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 from pathlib import Path
 
@@ -17,13 +16,17 @@ from palpate.perception.classification import (
     pca_scores,
     save_model,
 )
-from palpate.perception.features import DEFAULT_FEATURE_SET, FEATURE_SETS, NU_CYCLE_AVERAGED, NU_PER_FRAME, feature_matrix
+from palpate.perception.features import (
+    DEFAULT_FEATURE_SET,
+    FEATURE_SETS,
+    NU_CYCLE_AVERAGED,
+    NU_PER_FRAME,
+    feature_matrix,
+)
 from palpate.policy.batch import read_table
 from palpate.policy.figures_training import nu_against_fill, pca_scatter
 
 HELP = "train the material classifier and fill regressors on a batch table; report and figures"
-
-log = logging.getLogger(__name__)
 
 #: kinds of the catalogue shown in the cups panel of Fig. 10
 _CUP_KINDS = ("cup", "can")
@@ -135,13 +138,14 @@ def run(args: argparse.Namespace) -> int:
     groups = [r["trial"] for r in rows]
     fill = _fill(rows)
     report = cross_validate(x, labels, groups, feature_names=names, fill_levels=fill, settings=settings)
+    fill_object = _fill_object(report, args.fill_object)
     model = fit_model(x, labels, feature_names=names, fill_levels=fill, settings=settings)
     out.mkdir(parents=True, exist_ok=True)
     model_path = save_model(out / "model.npz", model)
 
     scores, explained = pca_scores(x)
-    pca_scatter(out / "fig10_pca.png", scores, labels, explained, _panels(sorted(set(labels))))
-    fill_object = _fill_object(report, args.fill_object)
+    pca_scatter(out / "fig10_pca.png", scores, labels, explained, _panels(sorted(set(labels))),
+                title=f"PCA of the {args.features} features")
     if fill_object is not None:
         rows_f = np.array([lab == fill_object for lab in labels]) & np.isfinite(fill)
         nu_column = names.index(NU_PER_FRAME)

@@ -79,21 +79,27 @@ def move_to(
     speed_mm_s: float,
     rate_hz: float,
     *,
-    tolerance_mm: float = 0.05,
-    timeout_s: float = 30.0,
+    tolerance_mm: float | None = None,
+    timeout_s: float = 2.0,
     until: Callable[[ActuatorState], bool] | None = None,
     trace: list[tuple[float, float, float, float]] | None = None,
 ) -> ActuatorState:
     """Ramp the command to ``target_mm`` at ``speed_mm_s`` and wait until the jaws are there.
 
-    Stops early when ``until(state)`` is true.  Every setpoint and reading is
-    appended to ``trace`` as ``(t, commanded, measured, effort)``.
+    "There" is within ``tolerance_mm`` (default: half the limits' fault
+    margin, at least 0.05 mm); after the ramp the jaws get ``timeout_s`` to
+    arrive, then the last reading is returned with a warning (the caller's
+    checks see where they are).  Stops early when ``until(state)`` is true.
+    Every setpoint and reading is appended to ``trace`` as
+    ``(t, commanded, measured, effort)``.
 
     Returns
     -------
     ActuatorState
         The last reading.
     """
+    if tolerance_mm is None:
+        tolerance_mm = max(0.05, 0.5 * actuator.limits.fault_margin_mm)
     step = speed_mm_s / rate_hz
     start = actuator.read_state()
     command = actuator.last_command_mm if actuator.last_command_mm is not None else start.opening_mm
@@ -101,8 +107,8 @@ def move_to(
     state = start
     while True:
         clock.sleep(1.0 / rate_hz)
-        if abs(target_mm - command) > 1e-12:
-            command = command + max(-step, min(step, target_mm - command))
+        if command != target_mm:
+            command = target_mm if abs(target_mm - command) <= step else command + math.copysign(step, target_mm - command)
             actuator.command_opening(command)
         state = actuator.read_state()
         if trace is not None:
@@ -112,6 +118,8 @@ def move_to(
         if command == target_mm and abs(state.opening_mm - target_mm) <= tolerance_mm:
             return state
         if clock.now() > deadline:
+            _log.warning("move to %.3f mm: still at %.3f mm after the ramp and %.1f s", target_mm,
+                         state.opening_mm, timeout_s)
             return state
 
 

@@ -53,7 +53,6 @@ import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import yaml
@@ -320,7 +319,8 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
         trials.append(load_trial(folder, root))
     if unlabelled:
         shown = ", ".join(unlabelled[:3]) + (" ..." if len(unlabelled) > 3 else "")
-        raise ValueError(f"{root}: {len(unlabelled)} folder(s) hold a video or run but no {LABELS_FILE}: {shown}")
+        raise ValueError(f"{root}: {len(unlabelled)} folder(s) hold a video or run but no {LABELS_FILE}: {shown} "
+                         "(label them, or finish an interrupted `palpate dataset generate` by running it again)")
     if not trials:
         raise ValueError(f"{root}: no trials found (expected sub-folders with a video and {LABELS_FILE})")
     seen: dict[tuple, str] = {}
@@ -597,6 +597,7 @@ def generate_dataset(
                 progress(done, len(plan), item.trial_id, True)
             continue
         folder.mkdir(exist_ok=True)
+        (folder / LABELS_FILE).unlink(missing_ok=True)  # the folder is incomplete until its labels are back
         spec = catalogue[item.object]
         pose, lighting, amplitude, seed = draw_conditions(settings, item.trial_id)
         clip = render_clip(

@@ -31,7 +31,7 @@ def pca_scatter(
     explained: np.ndarray,
     panels: Mapping[str, Sequence[str]] | None = None,
     *,
-    title: str = "PCA of normalized flow statistics",
+    title: str = "PCA of the normalized flow statistics",
 ) -> Path:
     """Scatter of the first two principal components, one marker per class.
 
@@ -116,6 +116,7 @@ def nu_against_fill(
             ax.plot(fill[rows][order], values[rows][order], color=f"C{i % 10}", linestyle="-" if j == 0 else "--",
                     marker=_MARKERS[i % len(_MARKERS)], label=f"trial {trial}, {form}")
     ax.set_xlabel(fill_label)
+    ax.set_xticks(np.unique(fill))
     ax.set_ylabel("visual compressibility ratio nu")
     ax.set_title(f"{object_name}: nu against fill level (Spearman rho {spearman:.2f})")
     ax.grid(alpha=0.3)

@@ -136,15 +136,17 @@ def grip_check(
         if stop_requested():
             raise OperatorStopped("operator stop during the grip check")
         target = min(target + settings.step_mm, max_closing_mm)
-        peak = {"effort": -math.inf, "crushed": False}
+        peak = {"effort": -math.inf, "crushed": False, "low": 0}
 
         def pressing_done(state: ActuatorState) -> bool:
             if not math.isfinite(state.effort):
                 return False
             fell = peak["effort"] - state.effort
             if fell > max(damage.peak_effort_drop * peak["effort"], damage.effort_tolerance):
-                peak["crushed"] = True
-                return True
+                peak["low"] += 1  # one low reading is noise; a lasting collapse is a crush
+                peak["crushed"] = peak["low"] >= damage.confirm_readings
+                return peak["crushed"]
+            peak["low"] = 0
             peak["effort"] = max(peak["effort"], state.effort)
             return state.effort >= proof
 

@@ -346,8 +346,6 @@ class _Probe:
             self._save_window(rec, trials=trials, stiffness=line["stiffness"])
             if self.on_window is not None:
                 self.on_window(line)
-            if step.action == "raise_amplitude" and self.accepted:
-                self._restart_statistics(index)
             if step.action == "enough":
                 self._accept(rec, analysis, stiffness)
                 if self.tracker.converged:
@@ -373,6 +371,8 @@ class _Probe:
 
     def _accept(self, rec: WindowRecording, analysis: Any, stiffness: Any) -> None:
         r = analysis.result
+        if self.accepted and not math.isclose(self.accepted[-1][0].amplitude_mm, rec.amplitude_mm):
+            self._restart_statistics(rec.index)
         if self.geometry is None:
             self.geometry = {"center_xy": r.center_xy, "axis_xy": r.axis_xy, "roi": r.roi}
             self._event("geometry", center_xy=r.center_xy, axis_xy=r.axis_xy, roi=r.roi, window=rec.index)

@@ -180,6 +180,7 @@ class DamageSettings:
     rest_opening_drift_mm: float = field(default=0.05, metadata={"gt": 0})
     rest_effort_drop: float = field(default=0.5, metadata={"gt": 0, "le": 1})  # fraction of the first rest effort
     peak_effort_drop: float = field(default=0.3, metadata={"gt": 0, "le": 1})  # fraction of the previous cycle's peak
+    confirm_readings: int = field(default=3, metadata={"ge": 1})  # a drop while pressing must last this many readings
 
 
 @dataclass(frozen=True)

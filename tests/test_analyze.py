@@ -195,3 +195,32 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     junk.write_bytes(b"not a video at all")
     assert main(["analyze", str(junk), "--period-frames", "10"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_analysis_settings_load_from_yaml_and_reject_bad_keys(tmp_path):
+    from palpate.policy.config import ConfigError, load_config
+
+    path = tmp_path / "a.yaml"
+    path.write_text("flow: dis\nclahe: true\nfilter:\n  gain: 4\n  max_harmonic: 1\nflow_params:\n  preset: fast\n")
+    settings = load_config(path, AnalysisSettings)
+    assert settings.flow == "dis" and settings.clahe and settings.filter.gain == 4.0
+    assert settings.flow_params == {"preset": "fast"}
+    path.write_text("flow: magic\n")
+    with pytest.raises(ConfigError, match=r"a.yaml:1: flow: must be one of"):
+        load_config(path, AnalysisSettings)
+
+
+def test_cli_geometry_overrides_are_used(f1_clip, tmp_path, capsys):
+    path = tmp_path / "f1.avi"
+    _write_video(path, f1_clip.video, 60.0)
+    x, y, w, h = mask_bounding_box(f1_clip.mask)
+    px, py = f1_clip.center_xy
+    args = ["analyze", str(path), "--period-frames", str(PERIOD), "--json", "--flow", "dis",
+            "--center", f"{px},{py}", "--axis", "0,1", "--roi", f"{x},{y},{w},{h}"]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["roi_xywh"] == [x, y, w, h]
+    assert summary["center_xy"] == pytest.approx([px, py])
+    assert summary["axis_xy"] == pytest.approx([0.0, 1.0])
+    assert summary["flow_method"] == "dis"
+    assert summary["nu"] == pytest.approx(_true_cycle_nu(f1_clip), abs=0.05)

@@ -173,3 +173,71 @@ def test_pca_scores_variance_order(rng):
     assert scores.shape == (x.shape[0], 2)
     assert explained[0] >= explained[1] > 0
     assert np.var(scores[:, 0]) >= np.var(scores[:, 1])
+
+
+# --------------------------------------------------------------------------- features from summaries
+
+def _summary(**overrides):
+    from palpate.perception.features import COMPONENTS
+
+    summary = {
+        "periodic": True,
+        "nu": 0.6,
+        "normalized": {c: 0.1 * (i + 1) for i, c in enumerate(COMPONENTS)},
+        "normalized_cycle_averaged": {c: 0.2 * (i + 1) for i, c in enumerate(COMPONENTS)},
+        "snr": 100.0,
+        "abs_flow_per_unit_gain_px_per_frame": 0.5,
+        "energy_per_unit_gain2": 0.01,
+        "axis_xy": [0.0, 1.0],
+        "roi_xywh": [10, 20, 40, 80],
+    }
+    summary.update(overrides)
+    return summary
+
+
+def test_flatten_and_feature_vector():
+    from palpate.perception.features import FEATURE_SETS, feature_vector, features_from_summary, flatten_summary
+
+    flat = flatten_summary(_summary())
+    assert flat["normalized.par_a"] == pytest.approx(0.3) and flat["roi_xywh.3"] == 80 and flat["axis_xy.1"] == 1.0
+    names, values = features_from_summary(_summary(), "extended")
+    assert names == FEATURE_SETS["extended"]
+    assert values[names.index("normalized_cycle_averaged.par_a")] == pytest.approx(0.6)
+    assert values[names.index("log10_snr")] == pytest.approx(2.0)
+    assert values[names.index("log_roi_aspect")] == pytest.approx(np.log(80 / 40))  # a vertical: along = height
+    # a table row (strings, empty = missing) reads the same
+    row = {k: ("" if v is None else str(v)) for k, v in flat.items()}
+    np.testing.assert_allclose(feature_vector(row, names), values)
+    with pytest.raises(InputError, match="no value 'normalized.par_p'"):
+        feature_vector({}, names)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 12.0, -25.0, 90.0])
+def test_roi_aspect_undoes_the_tilt(tilt_deg):
+    from palpate.perception.features import feature_vector
+
+    along, across = 60.0, 30.0  # object extents along and across the axis
+    t = np.radians(tilt_deg)
+    w = along * abs(np.sin(t)) + across * abs(np.cos(t))  # its bounding box on screen
+    h = along * abs(np.cos(t)) + across * abs(np.sin(t))
+    flat = {"roi_xywh.2": w, "roi_xywh.3": h, "axis_xy.0": -np.sin(t), "axis_xy.1": np.cos(t)}
+    (aspect,) = feature_vector(flat, ["log_roi_aspect"])
+    assert aspect == pytest.approx(np.log(2.0), abs=1e-9)
+    flat45 = dict(flat, **{"axis_xy.0": -np.sqrt(0.5), "axis_xy.1": np.sqrt(0.5)})
+    assert np.isnan(feature_vector(flat45, ["log_roi_aspect"])[0])  # a box at 45 degrees does not tell
+
+
+def test_classify_summary_needs_every_feature(rng):
+    from palpate.perception.features import FEATURE_SETS, classify_summary, features_from_summary
+
+    names = FEATURE_SETS["paper"]
+    base = features_from_summary(_summary(), "paper")[1]
+    x = base + rng.normal(0, 0.01, size=(20, len(names)))
+    x[10:, 2] += 0.3  # class B: more parallel flow
+    model = fit_model(x, ["A"] * 10 + ["B"] * 10, feature_names=names)
+    shifted = _summary(normalized={"par_p": 0.1, "perp_p": 0.2, "par_a": 0.6, "perp_a": 0.4})
+    assert classify_summary(model, shifted).labels == ("B",)
+    assert classify_summary(model, _summary()).labels == ("A",)
+    missing = _summary(normalized={"par_p": 0.1, "perp_p": 0.2, "par_a": None, "perp_a": 0.4})
+    with pytest.raises(InputError, match="no value for normalized.par_a"):
+        classify_summary(model, missing)

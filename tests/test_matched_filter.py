@@ -122,6 +122,7 @@ def test_whole_cycles_and_trimming():
     assert whole_cycle_length(250, 243 / 16) == 243
     assert whole_cycle_length(100, 12.5) == 100
     assert whole_cycle_length(99, 12.5) == 75  # 7 cycles would be 87.5 frames; 6 cycles are exactly 75
+    assert whole_cycle_length(99, 12.5, min_cycles=7) == 88  # keeps 7 cycles although 6 would be exact
     video = np.zeros((250, 4, 4), np.float32)
     assert trim_to_cycles(video, 243 / 16).shape[0] == 243
 

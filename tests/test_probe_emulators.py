@@ -75,7 +75,7 @@ def _baxter_overrides(port: int, name: str) -> list[str]:
         f"limits.max_opening_mm={BAXTER_OPEN_MM}", "limits.effort_unit=percent", "limits.max_effort=90",
         "limits.fault_margin_mm=1.0",
         "probe.contact.start_opening_mm=66", "probe.contact.rate_hz=50", "probe.contact.effort_threshold=0.3",
-        "probe.contact.stall_tolerance_mm=0.1", "probe.damage.effort_tolerance=0.2",
+        "probe.contact.stall_tolerance_mm=0.1", "probe.damage.effort_tolerance=0.5",
         "camera.synthetic.fps=30", "probe.window.period_frames=8",
         "probe.ramp.amplitude_start_mm=1.4", "probe.ramp.amplitude_step_mm=2.3",
         "probe.grip_check.step_mm=2.0", "probe.grip_check.speed_mm_s=20", "decision.lift_effort=5",

@@ -20,7 +20,7 @@ from palpate.perception.classification import load_model, save_model
 from palpate.policy.cli import main
 
 #: small enough for a fast test, large enough for >= 59 videos of 7 objects
-SIZE, FRAMES, PERIOD = "80x64", "96", "15.1875"
+SIZE, FRAMES, PERIOD = "128x96", "48", "15.1875"
 
 
 @pytest.fixture(scope="module")

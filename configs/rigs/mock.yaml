@@ -68,6 +68,7 @@ probe:
     rest_opening_drift_mm: 0.05
     rest_effort_drop: 0.5
     peak_effort_drop: 0.3
+    confirm_readings: 3      # a collapse of effort while pressing must last 3 readings
   convergence:
     tolerance: 0.04         # nu and normalized statistics agree within this between windows
     min_windows: 2

@@ -36,6 +36,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
+from palpate.perception.decomposition import COMPONENTS
 from palpate.perception.errors import InputError
 
 __all__ = [
@@ -51,7 +52,6 @@ __all__ = [
     "classify_summary",
 ]
 
-COMPONENTS = ("par_p", "perp_p", "par_a", "perp_a")
 #: feature names of nu in its two forms
 NU_PER_FRAME = "normalized.par_a"
 NU_CYCLE_AVERAGED = "normalized_cycle_averaged.par_a"
@@ -59,7 +59,6 @@ NU_CYCLE_AVERAGED = "normalized_cycle_averaged.par_a"
 _NORMALIZED = tuple(f"normalized.{c}" for c in COMPONENTS) + tuple(
     f"normalized_cycle_averaged.{c}" for c in COMPONENTS
 )
-
 
 
 def _log10_of(key: str) -> Callable[[Mapping], float]:

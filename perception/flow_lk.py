@@ -5,18 +5,25 @@ least-squares brightness-constancy system ``S [du, dv] = -b`` with the
 structure tensor ``S = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` and
 ``b = G_sigma * [Ix It, Iy It]``, iterated with the second frame warped by
 the current flow, coarse to fine on an image pyramid.  The gradients (and
-the tensor) are the mean of both frames' (the first and the warped second),
-recomputed at every iteration, which converges in fewer iterations than the
-first frame's alone.  Everything is
-vectorised with OpenCV primitives (``GaussianBlur``, ``Scharr``, ``remap``,
-``pyrDown``).
+so the tensor and its inverse) are the first frame's, computed once per
+level (the "inverse additive" scheme): an iteration costs one warp, two
+products and one two-channel window.  Everything is vectorised with
+OpenCV primitives (``GaussianBlur``, ``Scharr``, ``remap``, ``pyrDown``).
 
-Confidence is the smaller eigenvalue of ``S`` at full resolution, in
-(grey level / px)^2, set to exactly 0 below ``min_eigenvalue`` (flat
-regions whose flow is only the coarse levels' guess).
+``finest_level`` > 0 stops the refinement on a reduced level and
+interpolates the flow (and confidence) back onto the full grid: for
+smooth motion whose statistics are ROI means this costs a quarter (level
+1) of the work for nearly the same answer.
+
+Confidence is the smaller eigenvalue of ``S`` on the finest computed level,
+in (grey level / px)^2 of the full-resolution frame, set to exactly 0 below
+``min_eigenvalue`` (flat regions whose flow is only the coarse levels'
+guess).
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -26,6 +33,7 @@ from palpate.perception.errors import InputError
 __all__ = ["lucas_kanade_pair", "structure_tensor_min_eigenvalue"]
 
 _SCHARR_SCALE = 1.0 / 32.0
+_PYR_VARIANCE = 1.0  # variance (px^2, at the finer level) of pyrDown's 5-tap Gaussian
 
 
 def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -34,11 +42,8 @@ def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ix, iy
 
 
-_PYR_VARIANCE = 1.0  # variance (px^2, at the finer level) of pyrDown's 5-tap Gaussian
-
-
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian window of std ``sigma`` px: wide windows are computed on a reduced copy.
+    """Gaussian window of std ``sigma`` px (any channel count): wide windows are computed on a reduced copy.
 
     For ``sigma`` >= 3 the image is reduced with ``pyrDown`` (each halving
     contributes its own Gaussian smoothing), blurred with the remaining width
@@ -49,7 +54,7 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     levels = 0
     variance = 0.0
     small = image
-    while sigma * sigma - variance - (4**levels) * _PYR_VARIANCE >= (2.0 * 2**levels) ** 2 and min(small.shape) >= 32:
+    while sigma * sigma - variance - (4**levels) * _PYR_VARIANCE >= (2.0 * 2**levels) ** 2 and min(small.shape[:2]) >= 32:
         variance += (4**levels) * _PYR_VARIANCE
         small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
         levels += 1
@@ -60,13 +65,15 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
         return small
     scale = 1.0 / 2**levels
     transform = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
-    rows, cols = image.shape
+    rows, cols = image.shape[:2]
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # transform maps full-grid pixels to reduced ones
     return cv2.warpAffine(small, transform, (cols, rows), flags=flags, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return _blur(ix * ix, sigma), _blur(ix * iy, sigma), _blur(iy * iy, sigma)
+    """Windowed ``Ix Ix``, ``Ix Iy``, ``Iy Iy`` (one three-channel window)."""
+    s = _blur(cv2.merge([ix * ix, ix * iy, iy * iy]), sigma)
+    return s[..., 0], s[..., 1], s[..., 2]
 
 
 def _min_eigenvalue(sxx: np.ndarray, sxy: np.ndarray, syy: np.ndarray) -> np.ndarray:
@@ -89,14 +96,22 @@ def _level_count(shape: tuple[int, int], levels: int, min_side: int = 24) -> int
     return count
 
 
+@lru_cache(maxsize=16)
+def _grid(rows: int, cols: int) -> np.ndarray:
+    """Pixel coordinates ``(x, y)``, shape (rows, cols, 2) float32 (read-only, shared)."""
+    x, y = np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32))
+    grid = np.dstack([x, y])
+    grid.flags.writeable = False
+    return grid
+
+
 def _resize_flow(flow: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     rows, cols = shape
     scale_x = cols / flow.shape[1]
     scale_y = rows / flow.shape[0]
     interp = cv2.INTER_LINEAR if scale_x > 1 else cv2.INTER_AREA
     out = cv2.resize(flow, (cols, rows), interpolation=interp)
-    out[..., 0] *= scale_x
-    out[..., 1] *= scale_y
+    out *= np.array([scale_x, scale_y], np.float32)
     return out
 
 
@@ -108,10 +123,12 @@ def lucas_kanade_pair(
     sigma: float = 8.0,
     levels: int = 4,
     iterations: int = 5,
+    finest_level: int = 0,
     min_eigenvalue: float = 1e-3,
     regularization: float = 1e-3,
     max_step: float = 1.0,
     tolerance: float = 1e-3,
+    median: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lucas-Kanade flow from ``prev`` to ``nxt``.
 
@@ -122,13 +139,18 @@ def lucas_kanade_pair(
     init : ndarray, shape (rows, cols, 2), optional
         Starting flow, px/frame (u = +x, v = +y).
     sigma : float
-        Standard deviation of the Gaussian window, px (at every level).  The
-        default 8 suits faint texture and sub-pixel motion (it averages
-        noise); 4 is better at motion boundaries (Sintel).
+        Standard deviation of the Gaussian window, px of the finest computed
+        level (at every level).  The default 8 suits faint texture and
+        sub-pixel motion (it averages noise); 4 is better at motion
+        boundaries (Sintel).
     levels : int
         Pyramid levels (1 = no pyramid); fewer when the image is small.
     iterations : int
         Warping iterations per level.
+    finest_level : int
+        Pyramid level the refinement stops at (0 = full resolution); the
+        flow is interpolated back to the full grid.  Clamped to the levels
+        available.
     min_eigenvalue : float
         Pixels whose smaller structure-tensor eigenvalue is below this,
         (grey/px)^2, get confidence 0.
@@ -152,9 +174,10 @@ def lucas_kanade_pair(
     i1 = np.ascontiguousarray(nxt, dtype=np.float32)
     if i0.ndim != 2 or i0.shape != i1.shape:
         raise InputError(f"lucas_kanade_pair: frames must be equal (rows, cols), got {i0.shape} and {i1.shape}")
-    if levels < 1 or iterations < 1 or sigma <= 0:
-        raise InputError("lucas_kanade_pair: levels and iterations must be >= 1, sigma > 0")
-    count = _level_count(i0.shape, levels)
+    if levels < 1 or iterations < 1 or sigma <= 0 or finest_level < 0:
+        raise InputError("lucas_kanade_pair: levels and iterations must be >= 1, sigma > 0, finest_level >= 0")
+    count = _level_count(i0.shape, levels + finest_level)
+    finest = min(finest_level, count - 1)
     pyramid = [(i0, i1)]
     for _ in range(count - 1):
         a, b = pyramid[-1]
@@ -167,46 +190,36 @@ def lucas_kanade_pair(
         if init.shape != i0.shape + (2,):
             raise InputError(f"lucas_kanade_pair: init must be {i0.shape + (2,)}, got {init.shape}")
         flow = _resize_flow(np.nan_to_num(init), coarse_shape)
-    u, v = np.ascontiguousarray(flow[..., 0]), np.ascontiguousarray(flow[..., 1])
-    for level in range(count - 1, -1, -1):
+    step = np.float32(max_step)
+    for level in range(count - 1, finest - 1, -1):
         a, b = pyramid[level]
-        if u.shape != a.shape:
-            resized = _resize_flow(np.dstack([u, v]), a.shape)
-            u, v = np.ascontiguousarray(resized[..., 0]), np.ascontiguousarray(resized[..., 1])
+        if flow.shape[:2] != a.shape:
+            flow = _resize_flow(flow, a.shape)
         ax, ay = _gradients(a)
-        rows, cols = a.shape
-        gx, gy = np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32))
-        ridge = None
+        sxx, sxy, syy = _tensor(ax, ay, sigma)
+        ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
+        det = (sxx + ridge) * (syy + ridge) - sxy * sxy
+        # minus the inverse tensor: d = -S^-1 b
+        kxx, kxy, kyy = -(syy + ridge) / det, sxy / det, -(sxx + ridge) / det
+        gradient = cv2.merge([ax, ay])
+        grid = _grid(*a.shape)
         for _ in range(iterations):
-            warped = cv2.remap(b, gx + u, gy + v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            wx, wy = _gradients(warped)
-            ix = cv2.addWeighted(ax, 0.5, wx, 0.5, 0.0)
-            iy = cv2.addWeighted(ay, 0.5, wy, 0.5, 0.0)
-            sxx, sxy, syy = _tensor(ix, iy, sigma)
-            if ridge is None:
-                ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
-            sxx += ridge
-            syy += ridge
-            inv_det = sxx * syy
-            inv_det -= sxy * sxy
-            np.reciprocal(inv_det, out=inv_det)
-            it = warped - a
-            bx = _blur(ix * it, sigma)
-            by = _blur(iy * it, sigma)
-            du = sxy * by
-            du -= syy * bx
-            du *= inv_det
-            np.clip(du, -max_step, max_step, out=du)
-            dv = sxy * bx
-            dv -= sxx * by
-            dv *= inv_det
-            np.clip(dv, -max_step, max_step, out=dv)
-            u += du
-            v += dv
+            warped = cv2.remap(b, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            warped -= a
+            bb = _blur(gradient * warped[..., None], sigma)
+            bx, by = bb[..., 0], bb[..., 1]
+            du = np.clip(kxx * bx + kxy * by, -step, step)
+            dv = np.clip(kxy * bx + kyy * by, -step, step)
+            flow[..., 0] += du
+            flow[..., 1] += dv
             if float(np.abs(du[::4, ::4]).mean() + np.abs(dv[::4, ::4]).mean()) < tolerance:
                 break
-    # the tensor of the last iteration at full resolution, without the ridge
-    confidence = _min_eigenvalue(sxx - ridge, sxy, syy - ridge)
+        if median:
+            flow = cv2.medianBlur(flow, median)
+    confidence = _min_eigenvalue(sxx, sxy, syy)
+    if finest > 0:
+        flow = _resize_flow(flow, i0.shape)
+        # (grey/px)^2 of the reduced level -> of the full grid: gradients shrink by 2 per level
+        confidence = cv2.resize(confidence, i0.shape[::-1], interpolation=cv2.INTER_LINEAR) * np.float32(0.25**finest)
     confidence[confidence < min_eigenvalue] = 0.0
-    flow = np.dstack([u, v])
     return flow, confidence

@@ -34,20 +34,30 @@ def _labels_for(path: Path):
     return load_labels(labels_path) if labels_path.is_file() else None
 
 
+def _geometry(labels, auto: bool) -> dict:
+    """Annotated p, a and ROI from labels (keyword arguments of analyze_video); empty when none or ``auto``."""
+    if labels is None or auto:
+        return {}
+    g = labels.geometry
+    found = {"center_xy": g.center_xy, "axis_xy": g.axis_xy, "roi": g.roi_xywh}
+    return found if any(v is not None for v in found.values()) else {}
+
+
 def _summary(args: argparse.Namespace) -> tuple[dict, str]:
     """The analysis summary of the input and a description of where it came from."""
     path = Path(args.path)
     if not path.exists():
         raise ValueError(f"{path}: no such file or folder")
     settings = load_config(args.config, AnalysisSettings) if args.config else AnalysisSettings()
+    labels = _labels_for(path)
+    geometry = _geometry(labels, args.auto_geometry)
     if path.is_dir() and (path / RECORDS_FILE).is_file():
         window = read_probe_window(path)
-        if window.summary is not None and args.config is None and args.period_frames is None:
+        if window.summary is not None and not (args.config or args.period_frames or geometry):
             return window.summary, f"run window {window.index} (as analysed during the run)"
         period = args.period_frames or window.period_frames
-        result = analyze_video(window.frames, period, settings, gain=window.gain)
+        result = analyze_video(window.frames, period, settings, gain=window.gain, **geometry)
         return result.summary(), f"run window {window.index} (re-analysed)"
-    labels = _labels_for(path)
     if path.is_dir():
         if labels is None:
             raise ValueError(f"{path}: a folder must hold {LABELS_FILE} (a trial) or {RECORDS_FILE} (a probe run)")
@@ -57,10 +67,6 @@ def _summary(args: argparse.Namespace) -> tuple[dict, str]:
     period = args.period_frames or (labels.period_frames if labels else None)
     if period is None:
         raise ValueError(f"{path}: give --period-frames (no {LABELS_FILE} beside the video names the period)")
-    geometry = {}
-    if labels is not None and not args.auto_geometry:
-        g = labels.geometry
-        geometry = {"center_xy": g.center_xy, "axis_xy": g.axis_xy, "roi": g.roi_xywh}
     video, _ = read_video(video_path, fps=labels.fps if labels and labels.fps else None)
     return analyze_video(video, period, settings, **geometry).summary(), str(video_path)
 

@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if not (getattr(args, "verbose", False) or getattr(args, "debug", False)):
         # each trial's E and SNR are on the live line; perception's per-trial warnings would repeat them
         logging.getLogger("palpate.perception").setLevel(logging.ERROR)
-    rig = build_rig(cfg, config_dir=Path(path).parent)
+    rig = build_rig(cfg)
     label = cfg.name if cfg.camera.synthetic is None else f"{cfg.name}-{cfg.camera.synthetic.object}"
     writer = RunWriter(args.out, label)
     for line in cfg.limits.describe():

@@ -78,7 +78,8 @@ class Findings:
     probed_amplitude_mm : float
         Squeeze amplitude of the accepted windows, mm.
     features : dict
-        Named features offered to a trained model.
+        The last accepted window's analysis summary, flattened with dots
+        (:func:`palpate.perception.features.flatten_summary`), for a trained model.
     """
 
     status: str
@@ -94,7 +95,7 @@ class Findings:
     snr: float = math.nan
     snr_threshold: float = 1.0
     probed_amplitude_mm: float = math.nan
-    features: Mapping[str, float] = field(default_factory=dict)
+    features: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -163,19 +164,21 @@ def _confidence(findings: Findings) -> float:
     return float(np.mean(parts)) if findings.status == "enough" else float(np.mean(parts[1:]) if parts else 0.5)
 
 
-def _classify(model: Any, features: Mapping[str, float]) -> tuple[str, float] | None:
+def _classify(model: Any, features: Mapping[str, Any]) -> tuple[str, float] | None:
+    """The model's class and probability, or None (rules decide) when a feature is missing."""
     from palpate.perception.classification import predict
+    from palpate.perception.errors import InputError
+    from palpate.perception.features import feature_vector
 
     names: Sequence[str] = model.feature_names
-    missing = [n for n in names if n not in features]
-    if missing:
-        _log.warning("model needs features %s that the probe did not measure: rules used", missing)
+    try:
+        row = feature_vector(features, names)
+        if not np.isfinite(row).all():
+            raise InputError(f"features not finite: {dict(zip(names, row.tolist()))}")
+        result = predict(model, row[None, :], names)
+    except InputError as exc:
+        _log.warning("model not used (%s): rules decide", exc)
         return None
-    row = np.array([[float(features[n]) for n in names]])
-    if not np.isfinite(row).all():
-        _log.warning("features not finite: rules used")
-        return None
-    result = predict(model, row, names)
     best = int(np.argmax(result.probabilities[0]))
     return result.labels[0], float(result.probabilities[0, best])
 

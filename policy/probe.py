@@ -39,6 +39,7 @@ import numpy as np
 from palpate.actuators.base import ActuatorError
 from palpate.perception.decomposition import COMPONENTS
 from palpate.perception.errors import InputError
+from palpate.perception.features import flatten_summary
 from palpate.policy.config import to_plain
 from palpate.policy.contact import Contact, NoContactError, find_contact
 from palpate.policy.convergence import StatisticsTracker
@@ -254,9 +255,9 @@ class _Probe:
         if self.writer is not None:
             name = self.writer.save_arrays(label, **rec.arrays())
         self._event(
-            "reference" if rec.index < 0 else "window", index=rec.index, file=name, complete=rec.complete, amplitude_mm=rec.amplitude_mm,
-            period_s=rec.period_s, cycles=rec.cycles, frames=len(rec.frames), peak_effort=rec.peak_effort,
-            rest_effort=rec.rest_effort, rest_opening_mm=rec.rest_opening_mm, **payload,
+            "reference" if rec.index < 0 else "window", index=rec.index, file=name, complete=rec.complete,
+            amplitude_mm=rec.amplitude_mm, period_s=rec.period_s, cycles=rec.cycles, frames=len(rec.frames),
+            peak_effort=rec.peak_effort, rest_effort=rec.rest_effort, rest_opening_mm=rec.rest_opening_mm, **payload,
         )
 
     # -- phases ----------------------------------------------------------------------
@@ -424,10 +425,7 @@ class _Probe:
             effort += list(self.grip.peak_effort)
         contact = self.contact
         stats = {k: v["value"] for k, v in res.statistics.items()}
-        features = dict(stats)
-        if self.accepted:
-            summary = self.accepted[-1][1]["summary"]
-            features.update({k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        features = flatten_summary(self.accepted[-1][1]["summary"]) if self.accepted else {}
         safe = max(closing[: len(self.harmless)], default=0.0)
         damage_at = None
         if self.grip is not None:

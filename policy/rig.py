@@ -25,12 +25,12 @@ from palpate.actuators.dynamixel import DynamixelConfig
 from palpate.actuators.limits import GuardedActuator, SafetyLimits
 from palpate.mocks.gripper import MockGripperConfig
 from palpate.mocks.render import SceneConfig
+from palpate.perception.matched_filter import FilterSettings
 from palpate.perception.pipeline import AnalysisSettings
 from palpate.policy.config import ConfigError, load_config, parse_config
 from palpate.sensing.base import FrameSource
 
 _log = logging.getLogger(__name__)
-
 
 __all__ = [
     "ActuatorSection",
@@ -55,8 +55,6 @@ __all__ = [
     "parse_rig_config",
     "default_rig_path",
 ]
-
-DRIVERS = ("mock", "dynamixel", "baxter")
 
 
 @dataclass(frozen=True)
@@ -142,7 +140,7 @@ class WindowSettings:
     cycles: int = field(default=4, metadata={"ge": 3, "le": 100})
     period_frames: float | None = field(default=15.0, metadata={"gt": 2})
     period_s: float | None = field(default=None, metadata={"gt": 0})
-    settle_s: float = field(default=0.1, metadata={"ge": 0})
+    settle_s: float = field(default=0.3, metadata={"ge": 0})
 
     def __post_init__(self) -> None:
         if (self.period_frames is None) == (self.period_s is None):
@@ -187,7 +185,7 @@ class DamageSettings:
 class ConvergenceSettings:
     """Stop early once nu and the normalized statistics are stable."""
 
-    tolerance: float = field(default=0.02, metadata={"gt": 0})
+    tolerance: float = field(default=0.04, metadata={"gt": 0})
     min_windows: int = field(default=2, metadata={"ge": 2})
     process_noise: float = field(default=1e-5, metadata={"ge": 0})  # variance per window
     measurement_noise: float = field(default=2.5e-4, metadata={"gt": 0})  # variance of one window
@@ -240,12 +238,18 @@ class RigConfig:
     clock: Literal["simulated", "realtime"] = "realtime"
     probe: ProbeSettings = field(default_factory=ProbeSettings)
     decision: DecisionSettings = field(default_factory=DecisionSettings)
-    analysis: AnalysisSettings = field(default_factory=AnalysisSettings)
-    model: str | None = None  # path of a trained classifier (JSON + npz), relative to the config file
+    analysis: AnalysisSettings = field(default_factory=lambda: RAISED_COSINE_ANALYSIS)
+    model: str | None = None  # a classifier saved by palpate.perception.classification; relative to the config file
 
     def __post_init__(self) -> None:
         if self.clock == "simulated" and self.camera.source != "synthetic":
             raise ValueError("clock: simulated needs camera.source synthetic (a real camera runs in real time)")
+
+
+#: perception defaults for the raised-cosine squeeze: its motion lives at the fundamental (and a little at
+#: 2/T), so only two harmonics are amplified and measured; mains flicker aliased onto a higher harmonic of
+#: the stimulus (100 Hz at 60 fps lands on 5/T for a 15-frame period) is then neither amplified nor counted.
+RAISED_COSINE_ANALYSIS = AnalysisSettings(n_harmonics=2, filter=FilterSettings(max_harmonic=2))
 
 
 def default_rig_path() -> Path:
@@ -330,7 +334,6 @@ class Rig:
 class _BuildContext:
     clock: Clock
     world: Any
-    config_dir: Path | None
 
 
 def _build_mock(settings: Any, ctx: _BuildContext) -> Actuator:
@@ -406,7 +409,6 @@ def build_rig(
     clock: Clock | None = None,
     world: Any = None,
     camera: FrameSource | None = None,
-    config_dir: str | Path | None = None,
 ) -> Rig:
     """Build the rig a config describes; the driver is chosen by ``actuator.driver``.
 
@@ -421,8 +423,6 @@ def build_rig(
         the same one here so the camera films what the device squeezes.
     camera : FrameSource, optional
         A ready frame source instead of the configured one (tests).
-    config_dir : path, optional
-        Folder that relative paths in the config are relative to.
 
     Raises
     ------
@@ -435,7 +435,7 @@ def build_rig(
     clock = build_clock(cfg.clock) if clock is None else clock
     if world is None and cfg.camera.source == "synthetic":
         world = _build_world(cfg.camera.synthetic)
-    ctx = _BuildContext(clock=clock, world=world, config_dir=None if config_dir is None else Path(config_dir))
+    ctx = _BuildContext(clock=clock, world=world)
     driver = DRIVER_BUILDERS[cfg.actuator.driver](cfg.actuator.settings, ctx)
     guard = GuardedActuator(driver, cfg.limits, clock)
     source = _build_camera(cfg.camera, clock, world) if camera is None else camera

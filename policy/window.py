@@ -1,6 +1,6 @@
 """One probing window: whole cycles of the squeeze, filmed frame by frame, then analysed.
 
-Recording (:class:`WindowRecorder`): the LIMITS engineer's
+Recording (:class:`WindowRecorder`): the
 :class:`~palpate.actuators.stimulus.StimulusStreamer` commands
 ``d(t) = A (1 - cos 2 pi t/T) / 2`` below the contact opening for a whole
 number of cycles at the camera's frame rate, and one frame is grabbed per
@@ -47,6 +47,8 @@ __all__ = [
     "WindowRecording",
     "WindowRecorder",
     "check_rest",
+    "achieved_stimulus",
+    "WindowAnalysis",
     "analyze_window",
     "observation",
     "period_of",
@@ -54,6 +56,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
+#: grey levels outside this range in the amplified video count as clipped (the ramp's saturation test)
 GREY_RANGE = (0.0, 255.0)
 
 

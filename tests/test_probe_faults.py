@@ -14,10 +14,13 @@ import threading
 
 import cv2
 import numpy as np
+import pytest
 
 from palpate.actuators.base import Lifecycle
 from palpate.mocks.capture import EmulatedCapture
 from palpate.mocks.render import SceneRenderer
+from palpate.mocks.world import World
+from palpate.policy.catalogue import get_object
 from palpate.policy.probe import EXIT_CODES, StopRequest, graded_sigint, run_probe
 from palpate.policy.records import RunWriter, read_run
 from palpate.policy.rig import build_rig, load_rig_config
@@ -173,3 +176,56 @@ def test_graded_sigint_is_a_no_op_outside_the_main_thread():
     thread.start()
     thread.join()
     assert seen == [signal.default_int_handler]
+
+
+def test_a_crush_without_warning_stops_the_press_at_once(tmp_path):
+    """A cup with no yield before it fails: the effort collapse itself is the sign."""
+    spec = dataclasses.replace(get_object("C1"), yield_strain=None, crush_strain=0.04, name="BRITTLE")
+    world = World(spec)
+    cfg = load_rig_config(overrides=["probe.ramp.amplitude_max_mm=1.4"])
+    rig = build_rig(cfg, world=world)
+    writer = RunWriter(tmp_path, "crush")
+    result = run_probe(rig, writer=writer)
+    assert result.status == "fragile" and "crushed" in result.reason
+    assert world.crushed
+    crush_at = spec.crush_strain * spec.rest_width_mm
+    press = result.grip_check
+    assert press["damage_kind"] == "crushed" and press["closing_mm"][-1] < crush_at + 1.5
+    assert result.decision["category"] == "fragile" and not rig.actuator.actuator.torque_on
+    assert read_run(writer.path).stop["status"] == "fragile"
+
+
+def test_contact_without_effort_sensing_is_found_by_the_stall(tmp_path):
+    overrides = ["actuator.mock.effort_available=false", "actuator.mock.max_force_n=3", "camera.synthetic.object=C4",
+                 "probe.max_windows=1"]
+    rig, result, run = _probe(tmp_path, overrides=overrides)
+    contact = run.of("contact")[0]
+    assert contact["detected_by"] == "stall"
+    assert contact["opening_mm"] == pytest.approx(rig.world.spec.rest_width_mm, abs=1.5)
+    assert not rig.actuator.actuator.torque_on
+
+
+def test_a_run_killed_halfway_is_readable_up_to_its_last_record(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "palpate.policy.cli", "probe", "--object", "F1", "--out",
+                             str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        records = None
+        while time.monotonic() < deadline:
+            found = list(tmp_path.glob("*/records.jsonl"))
+            if found and '"event": "window"' in found[0].read_text():
+                records = found[0]
+                break
+            time.sleep(0.05)
+        assert records is not None, "no window was recorded in time"
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    run = read_run(records.parent)
+    assert run.start is not None and run.stop is None and not run.complete
+    windows = run.of("window")
+    assert windows and all((records.parent / w["file"]).is_file() for w in windows)

@@ -124,3 +124,27 @@ def test_bad_tables(workflow, tmp_path, capsys):
     assert "class T1 has a single trial" in capsys.readouterr().err
     assert not (tmp_path / "b" / "model.npz").exists()
     assert main(["train", str(tmp_path / "nothing.csv")]) == 2
+
+
+def test_classify_a_probe_run(workflow, tmp_path, capsys):
+    from palpate.policy.dataset import load_labels, write_labels
+    from palpate.policy.records import RunWriter
+    from palpate.sensing.video_file import read_video
+
+    trial = workflow["data"] / "C3_fill2_trial1"
+    video, fps = read_video(trial / "video.avi")
+    writer = RunWriter(tmp_path, "mock-C3", clock=lambda: 0.0)
+    writer.start(config={}, seed=0, device={})
+    name = writer.save_arrays("window_000", frames=video, frame_t=np.arange(len(video)) / fps,
+                              frame_index=np.arange(len(video)), trace=np.zeros((0, 5)), peak_effort=np.zeros(0))
+    writer.event("window", index=0, file=name, period_s=float(PERIOD) / fps, trials=[{"gain": 1.0, "action": "enough"}])
+    writer.stop(status="enough", exit_code=0, reason="test")
+    writer.close()
+    # the run, annotated like the trial it was filmed as (p, a, ROI), classifies as that object
+    labels = load_labels(trial / "labels.yaml")
+    write_labels(writer.path, dataclasses.replace(labels, period_frames=None, fps=None, video=None))
+    capsys.readouterr()
+    assert main(["classify", str(writer.path), "--model", str(workflow["out"] / "model.npz"), "--json"]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert answer["source"] == "run window 0 (re-analysed)"
+    assert answer["class"] == "C3"

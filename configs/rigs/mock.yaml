@@ -70,11 +70,10 @@ probe:
     peak_effort_drop: 0.3
     confirm_readings: 3      # a collapse of effort while pressing must last 3 readings
   convergence:
-    tolerance: 0.04         # nu and normalized statistics agree within this between windows
+    tolerance: 0.04          # nu and normalized statistics agree within this between windows
     min_windows: 2
     process_noise: 1.0e-5
     measurement_noise: 2.5e-4
-
   grip_check:                # prove the grasp before recommending it
     enabled: true
     proof_factor: 3.0        # squeeze up to 3 x decision.lift_effort

@@ -1,0 +1,109 @@
+"""``palpate probe`` and ``palpate demo`` on the mock rig: live lines, final JSON, exit codes, dry runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from palpate.policy.cli import main
+from palpate.policy.records import read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _final_json(out: str) -> dict:
+    lines = out.splitlines()
+    start = lines.index("{")
+    return json.loads("\n".join(lines[start:]))
+
+
+def test_probe_prints_a_line_per_window_then_the_result(tmp_path, capsys):
+    code = main(["probe", "--object", "RIGID", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    result = _final_json(out)
+    assert code == 4 and result["status"] == "rigid" and result["exit_code"] == 4
+    window_lines = [line for line in out.splitlines() if line.startswith("window ")]
+    assert len(window_lines) == result["windows_used"] == len(result["windows"])
+    assert all(" A=" in line and " G=" in line and " E=" in line and " SNR=" in line and " nu=" in line
+               and "-> " in line for line in window_lines)
+    assert window_lines[-1].endswith("-> rigid")
+    assert "max effort      : 30 N" in out  # the limits are printed at the start
+    assert {"status", "statistics", "stiffness", "decision", "windows_used", "limits"} <= set(result)
+    assert result["limits"]["respected"] and result["decision"]["category"] == "rigid"
+    run = read_run(result["run_dir"])
+    assert run.complete and run.stop["exit_code"] == 4
+
+
+def test_fill_level_and_set_reach_the_simulated_object(tmp_path, capsys):
+    code = main(["probe", "--object", "C2", "--fill", "3", "--set", "probe.grip_check.enabled=false",
+                 "--out", str(tmp_path)])
+    result = _final_json(capsys.readouterr().out)
+    run = read_run(result["run_dir"])
+    assert run.start["config"]["camera"]["synthetic"]["fill"] == 3
+    assert run.start["config"]["probe"]["grip_check"]["enabled"] is False
+    assert code == 0 and result["status"] == "enough" and result["grip_check"] is None
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--set", "probe.window.cycles=1"], "--set probe.window.cycles: probe.window.cycles: must be >= 3"),
+        (["--object", "NOPE"], "NOPE"),
+        (["--fill", "9", "--object", "C2"], "fill"),
+        (["--config", "missing.yaml"], "missing.yaml: cannot read config"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    assert main(["probe", *argv, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_object_needs_a_synthetic_camera(tmp_path, capsys):
+    code = main(["probe", "--config", str(ROOT / "configs/rigs/dynamixel_xm430.yaml"), "--object", "F1",
+                 "--out", str(tmp_path)])
+    assert code == 2 and "need camera.source synthetic" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rig", ["dynamixel_xm430", "baxter_left"])
+def test_dry_run_of_a_real_rig_runs_its_limits_on_the_mock(tmp_path, capsys, rig):
+    code = main(["probe", "--config", str(ROOT / f"configs/rigs/{rig}.yaml"), "--dry-run", "--out", str(tmp_path)])
+    result = _final_json(capsys.readouterr().out)
+    assert code == 0 and result["dry_run"] == {"ok": True, "commands_clamped": 0}
+    run = read_run(result["run_dir"])
+    assert run.start["config"]["actuator"]["driver"] == "mock"
+    assert run.start["config"]["limits"]["max_speed_mm_s"] == (60.0 if rig.startswith("dyn") else 20.0)
+
+
+def test_dry_run_catches_a_command_the_limits_would_clamp(tmp_path, capsys):
+    code = main(["probe", "--dry-run", "--set", "probe.contact.close_speed_mm_s=100", "--object", "C4",
+                 "--set", "probe.max_windows=1", "--out", str(tmp_path)])
+    result = _final_json(capsys.readouterr().out)
+    assert code == 8 and not result["dry_run"]["ok"] and result["dry_run"]["commands_clamped"] > 0
+
+
+def test_demo_probes_soft_rigid_and_fragile(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--objects", "T1", "CLAY"]) == 0
+    out = capsys.readouterr().out
+    summary = _final_json(out)
+    assert summary["T1"]["decision"]["category"] == "soft" and summary["CLAY"]["status"] == "fragile"
+    assert out.count("run folder:") == 2 and len(list(tmp_path.glob("*/result.json"))) == 2
+
+
+def test_a_configured_model_gives_the_class(tmp_path, capsys):
+    import numpy as np
+
+    from palpate.perception.classification import TrainingSettings, fit_model, save_model
+
+    rng = np.random.default_rng(7)
+    names = ("normalized.par_a", "normalized.perp_a")
+    x = np.vstack([rng.normal(0.2, 0.02, (10, 2)), rng.normal(0.8, 0.05, (10, 2))])
+    model = fit_model(x, ["far"] * 10 + ["near"] * 10, feature_names=names, settings=TrainingSettings())
+    path = save_model(tmp_path / "model.npz", model)
+    code = main(["probe", "--object", "C4", "--set", f"model={path}", "--set", "probe.grip_check.enabled=false",
+                 "--out", str(tmp_path)])
+    decision = _final_json(capsys.readouterr().out)["decision"]
+    assert code == 0 and decision["source"] == "model" and decision["class"] in ("far", "near")
+    assert decision["category"] == "soft"  # the closing and effort rules still apply

@@ -5,10 +5,11 @@ least-squares brightness-constancy system ``S [du, dv] = -b`` with the
 structure tensor ``S = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` and
 ``b = G_sigma * [Ix It, Iy It]``, iterated with the second frame warped by
 the current flow, coarse to fine on an image pyramid.  The gradients (and
-so the tensor and its inverse) are the first frame's, computed once per
-level (the "inverse additive" scheme): an iteration costs one warp, two
-products and one two-channel window.  Everything is vectorised with
-OpenCV primitives (``GaussianBlur``, ``Scharr``, ``remap``, ``pyrDown``).
+the tensor) are the mean of both frames' (the first and the warped second),
+recomputed at every iteration, which converges in fewer iterations than the
+first frame's alone.  All five windowed products of an iteration go through
+one five-channel Gaussian window; everything is vectorised with OpenCV
+primitives (``GaussianBlur``, ``Scharr``, ``remap``, ``pyrDown``/``pyrUp``).
 
 ``finest_level`` > 0 stops the refinement on a reduced level and
 interpolates the flow (and confidence) back onto the full grid: for
@@ -43,31 +44,28 @@ def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian window of std ``sigma`` px (any channel count): wide windows are computed on a reduced copy.
+    """Gaussian window of std ``sigma`` px, any channel count: wide windows are computed on a reduced copy.
 
-    For ``sigma`` >= 3 the image is reduced with ``pyrDown`` (each halving
-    contributes its own Gaussian smoothing), blurred with the remaining width
-    there, and interpolated back exactly onto the full grid (reduced pixel i
-    sits on full pixel 2^k i).  The window is smooth, so nothing aliases, and
-    it costs a fraction of a full-size 8-sigma kernel.
+    For ``sigma`` >= 2.5 the image is reduced with ``pyrDown``, blurred with
+    the remaining width there and brought back with as many ``pyrUp``
+    (reduced pixel i sits on finer pixel 2i for both).  Each halving and
+    each doubling smooths with a variance of one pixel of the finer level,
+    which is subtracted from the window's; the window is smooth, so nothing
+    aliases, and it costs a fraction of a full-size 8-sigma kernel.
     """
-    levels = 0
     variance = 0.0
+    shapes = []
     small = image
-    while sigma * sigma - variance - (4**levels) * _PYR_VARIANCE >= (2.0 * 2**levels) ** 2 and min(small.shape[:2]) >= 32:
-        variance += (4**levels) * _PYR_VARIANCE
+    while sigma * sigma - variance - 2.0 * 4 ** len(shapes) >= (2.0 * 2 ** len(shapes)) ** 2 and min(small.shape[:2]) >= 32:
+        variance += 2.0 * 4 ** len(shapes)
+        shapes.append(small.shape[1::-1])
         small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
-        levels += 1
-    rest = np.sqrt(max(sigma * sigma - variance, 0.0)) / 2**levels
+    rest = np.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
     if rest > 0.3:
         small = cv2.GaussianBlur(small, (0, 0), rest, borderType=cv2.BORDER_REPLICATE)
-    if levels == 0:
-        return small
-    scale = 1.0 / 2**levels
-    transform = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
-    rows, cols = image.shape[:2]
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # transform maps full-grid pixels to reduced ones
-    return cv2.warpAffine(small, transform, (cols, rows), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    for size in reversed(shapes):
+        small = cv2.pyrUp(small, dstsize=size)
+    return small
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -196,26 +194,37 @@ def lucas_kanade_pair(
         if flow.shape[:2] != a.shape:
             flow = _resize_flow(flow, a.shape)
         ax, ay = _gradients(a)
-        sxx, sxy, syy = _tensor(ax, ay, sigma)
-        ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
-        det = (sxx + ridge) * (syy + ridge) - sxy * sxy
-        # minus the inverse tensor: d = -S^-1 b
-        kxx, kxy, kyy = -(syy + ridge) / det, sxy / det, -(sxx + ridge) / det
-        gradient = cv2.merge([ax, ay])
         grid = _grid(*a.shape)
+        ridge = None
         for _ in range(iterations):
             warped = cv2.remap(b, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            wx, wy = _gradients(warped)
+            ix = cv2.addWeighted(ax, 0.5, wx, 0.5, 0.0)
+            iy = cv2.addWeighted(ay, 0.5, wy, 0.5, 0.0)
             warped -= a
-            bb = _blur(gradient * warped[..., None], sigma)
-            bx, by = bb[..., 0], bb[..., 1]
-            du = np.clip(kxx * bx + kxy * by, -step, step)
-            dv = np.clip(kxy * bx + kyy * by, -step, step)
-            flow[..., 0] += du
-            flow[..., 1] += dv
+            windowed = _blur(cv2.merge([ix * ix, ix * iy, iy * iy, ix * warped, iy * warped]), sigma)
+            sxx, sxy, syy, bx, by = cv2.split(windowed)
+            if ridge is None:
+                ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
+            kxx = syy + ridge
+            kyy = sxx + ridge
+            inv_det = kxx * kyy
+            inv_det -= sxy * sxy
+            np.reciprocal(inv_det, out=inv_det)
+            du = sxy * by
+            du -= kxx * bx
+            du *= inv_det
+            np.clip(du, -step, step, out=du)
+            dv = sxy * bx
+            dv -= kyy * by
+            dv *= inv_det
+            np.clip(dv, -step, step, out=dv)
+            flow += cv2.merge([du, dv])
             if float(np.abs(du[::4, ::4]).mean() + np.abs(dv[::4, ::4]).mean()) < tolerance:
                 break
         if median:
             flow = cv2.medianBlur(flow, median)
+    # the tensor of the last iteration on the finest computed level, without the ridge
     confidence = _min_eigenvalue(sxx, sxy, syy)
     if finest > 0:
         flow = _resize_flow(flow, i0.shape)

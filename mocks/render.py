@@ -13,8 +13,10 @@ a small, non-periodic translation of the whole grasp (jitter).  The jaws
 are rigid plates (``jaw_depth_mm`` thick) whose inner faces sit at the
 jaw opening; a static
 textured background lies behind, optionally with a distractor blob
-moving periodically at its own frequency.  Global illumination gain
-drifts slowly and flickers; Gaussian sensor noise is added last.
+moving periodically at its own frequency.  The illumination has a level
+(global gain) and a static linear gradient across the frame
+(:func:`illumination_map`), drifts slowly and flickers; Gaussian sensor
+noise is added after it, so the noise does not scale with the light.
 
 Rendering samples each layer's texture at the layer's inverse-mapped
 reference point, at float64 positions (OpenCV's remap would quantise them
@@ -61,6 +63,7 @@ __all__ = [
     "bulge_model_nu",
     "affine_nu",
     "flow_nu",
+    "illumination_map",
     "LABEL_BACKGROUND",
     "LABEL_DISTRACTOR",
     "LABEL_OBJECT",
@@ -109,6 +112,15 @@ class SceneConfig:
         Thickness of each jaw plate along the axis, mm.
     corner_radius_factor : float
         Corner radius of the object outline relative to its smaller half-size.
+    illumination_level : float
+        Global illumination gain (1: nominal brightness).
+    illumination_gradient : float
+        Relative brightness change across the frame width along the
+        gradient direction (0: uniform; 0.4: one side 20 % darker, the
+        other 20 % brighter), see :func:`illumination_map`.
+    illumination_gradient_deg : float
+        Direction of the gradient (towards brighter), degrees
+        counter-clockwise on screen from +x.
     drift_per_s : float
         Illumination gain drift, relative change per s.
     flicker : float
@@ -147,6 +159,9 @@ class SceneConfig:
     jaw_width_factor: float = field(default=0.7, metadata={"gt": 0})
     jaw_depth_mm: float = field(default=12.0, metadata={"gt": 0})
     corner_radius_factor: float = field(default=0.15, metadata={"ge": 0, "le": 1})
+    illumination_level: float = field(default=1.0, metadata={"gt": 0, "le": 10})
+    illumination_gradient: float = field(default=0.0, metadata={"ge": 0, "le": 2})
+    illumination_gradient_deg: float = 0.0
     drift_per_s: float = 0.005
     flicker: float = field(default=0.003, metadata={"ge": 0, "lt": 1})
     flicker_hz: float = field(default=100.0, metadata={"gt": 0})
@@ -165,6 +180,10 @@ class SceneConfig:
             raise ValueError(f"size must be two integers >= 16 (cols, rows), got {self.size}")
         if self.jitter_band_hz[0] <= 0 or self.jitter_band_hz[0] >= self.jitter_band_hz[1]:
             raise ValueError(f"jitter_band_hz must be 0 < low < high, got {self.jitter_band_hz}")
+        if not (math.isfinite(self.illumination_level) and self.illumination_level > 0):
+            raise ValueError(f"illumination_level must be > 0, got {self.illumination_level}")
+        if not (math.isfinite(self.illumination_gradient) and self.illumination_gradient >= 0):
+            raise ValueError(f"illumination_gradient must be >= 0, got {self.illumination_gradient}")
 
 
 @dataclass(frozen=True)
@@ -184,7 +203,8 @@ class ScenePose:
     distractor_xy : tuple of float or None
         Centre of the distractor blob, (x, y) px.
     gain : float
-        Global illumination gain.
+        Time-varying illumination gain (drift and flicker; the static level
+        and gradient are the config's).
     """
 
     t: float
@@ -194,6 +214,34 @@ class ScenePose:
     jitter_xy: tuple[float, float] = (0.0, 0.0)
     distractor_xy: tuple[float, float] | None = None
     gain: float = 1.0
+
+
+def illumination_map(shape: tuple[int, int], level: float, gradient: float, gradient_deg: float) -> np.ndarray:
+    """Static illumination gain over the frame: a level times a linear ramp.
+
+    ``gain(x, y) = level * (1 + gradient * d)`` with
+    ``d = ((x - cols/2) cos t - (y - rows/2) sin t) / cols`` the offset from
+    the frame centre along the direction ``t = gradient_deg`` (counter-
+    clockwise on screen from +x; y is down) in frame widths; clipped at 0.
+
+    Parameters
+    ----------
+    shape : (rows, cols)
+    level : float
+        Gain at the frame centre.
+    gradient : float
+        Relative gain change per frame width along the direction.
+    gradient_deg : float
+
+    Returns
+    -------
+    ndarray, shape (rows, cols), float32
+    """
+    rows, cols = shape
+    y, x = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    angle = math.radians(gradient_deg)
+    along = ((x - cols / 2) * math.cos(angle) - (y - rows / 2) * math.sin(angle)) / cols
+    return np.maximum(level * (1.0 + gradient * along), 0.0).astype(np.float32)
 
 
 def _band_limited(rng: np.random.Generator, shape: tuple[int, int], scale_px: float, std: float, mean: float) -> np.ndarray:
@@ -304,6 +352,10 @@ class SceneRenderer:
         self._jitter_hz = rng.uniform(low, high, size=(2, _JITTER_TONES))
         self._jitter_phase = rng.uniform(0, 2 * np.pi, size=(2, _JITTER_TONES))
         self._flicker_phase = float(rng.uniform(0, 2 * np.pi))
+        uniform = cfg.illumination_level == 1.0 and cfg.illumination_gradient == 0.0
+        self._illumination = None if uniform else illumination_map(
+            self.shape, cfg.illumination_level, cfg.illumination_gradient, cfg.illumination_gradient_deg
+        )
         yy, xx = np.mgrid[0:rows, 0:cols]
         self._dx = xx - self.center[0]  # offsets from p, float64
         self._dy = yy - self.center[1]
@@ -450,8 +502,10 @@ class SceneRenderer:
         return image, labels
 
     def finish(self, image: np.ndarray, pose: ScenePose, noise_rng: np.random.Generator | None) -> np.ndarray:
-        """Apply the illumination gain and sensor noise to a composite, clip to 0..255 (in place)."""
+        """Apply the illumination (level, gradient, drift, flicker), then sensor noise; clip to 0..255 (in place)."""
         image *= np.float32(pose.gain)
+        if self._illumination is not None:
+            image *= self._illumination
         sigma = self.config.noise_sigma
         if noise_rng is not None and sigma > 0:
             image += np.float32(sigma) * noise_rng.standard_normal(size=image.shape, dtype=np.float32)
@@ -719,7 +773,8 @@ def render_clip(
     **scene
         Further :class:`SceneConfig` fields, e.g. ``px_per_mm``,
         ``texture_contrast``, ``texture_scale_px``, ``jitter_px``,
-        ``flicker``, ``drift_per_s``.
+        ``flicker``, ``drift_per_s``, ``illumination_level``,
+        ``illumination_gradient``, ``illumination_gradient_deg``.
 
     Returns
     -------

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +87,7 @@ def estimate_flow(
     *,
     informed_init: bool = False,
     min_confidence: float | None = None,
+    workers: int | None = None,
     **params: object,
 ) -> FlowField:
     """Flow between every pair of consecutive frames.
@@ -99,6 +102,10 @@ def estimate_flow(
         Start each pair from the previous pair's flow.
     min_confidence : float, optional
         Set the flow to NaN where the confidence is below this (default: keep).
+    workers : int, optional
+        Threads computing pairs at once (the backends' OpenCV and numpy
+        calls release the GIL); default the number of CPUs.  Informed
+        initialisation chains the pairs, so it always runs in one thread.
     **params
         Passed to the backend.
 
@@ -115,15 +122,23 @@ def estimate_flow(
     n, rows, cols = x.shape
     flow = np.empty((n - 1, rows, cols, 2), np.float32)
     confidence = np.empty((n - 1, rows, cols), np.float32)
-    init = None
-    for k in range(n - 1):
-        f, c = pair(x[k], x[k + 1], init=init, **params)
-        flow[k] = f
-        confidence[k] = c
-        init = flow[k] if informed_init else None
+    threads = 1 if informed_init else max(1, min(workers or os.cpu_count() or 1, n - 1))
+    if threads == 1:
+        init = None
+        for k in range(n - 1):
+            flow[k], confidence[k] = pair(x[k], x[k + 1], init=init, **params)
+            init = flow[k] if informed_init else None
+    else:
+
+        def run(k: int) -> None:
+            flow[k], confidence[k] = pair(x[k], x[k + 1], **params)
+
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            for _ in pool.map(run, range(n - 1)):  # re-raises the first error
+                pass
     if min_confidence is not None:
         flow[confidence < min_confidence] = np.nan
-    log.debug("flow %s: %d pairs of %dx%d", method, n - 1, cols, rows)
+    log.debug("flow %s: %d pairs of %dx%d, %d thread(s)", method, n - 1, cols, rows, threads)
     return FlowField(flow=flow, confidence=confidence, method=method)
 
 

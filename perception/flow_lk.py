@@ -7,8 +7,8 @@ structure tensor ``S = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` and
 the current flow, coarse to fine on an image pyramid.  The gradients (and
 the tensor) are the mean of both frames' (the first and the warped second),
 recomputed at every iteration, which converges in fewer iterations than the
-first frame's alone.  All five windowed products of an iteration go through
-one five-channel Gaussian window; everything is vectorised with OpenCV
+first frame's alone; the coarser levels, which only initialise the finer
+ones, get fewer iterations.  Everything is vectorised with OpenCV
 primitives (``GaussianBlur``, ``Scharr``, ``remap``, ``pyrDown``/``pyrUp``).
 
 ``finest_level`` > 0 stops the refinement on a reduced level and
@@ -31,10 +31,10 @@ import numpy as np
 
 from palpate.perception.errors import InputError
 
-__all__ = ["lucas_kanade_pair", "structure_tensor_min_eigenvalue"]
+__all__ = ["lucas_kanade_pair", "structure_tensor_min_eigenvalue", "pixel_grid"]
 
 _SCHARR_SCALE = 1.0 / 32.0
-_PYR_VARIANCE = 1.0  # variance (px^2, at the finer level) of pyrDown's 5-tap Gaussian
+_PYR_VARIANCE = 1.0  # variance (px^2 of the finer level) of the 5-tap kernel of pyrDown and of pyrUp
 
 
 def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -53,11 +53,14 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     which is subtracted from the window's; the window is smooth, so nothing
     aliases, and it costs a fraction of a full-size 8-sigma kernel.
     """
-    variance = 0.0
+    variance = 0.0  # of the halvings and doublings so far, px^2 of the full grid
     shapes = []
     small = image
-    while sigma * sigma - variance - 2.0 * 4 ** len(shapes) >= (2.0 * 2 ** len(shapes)) ** 2 and min(small.shape[:2]) >= 32:
-        variance += 2.0 * 4 ** len(shapes)
+    while True:
+        pair = 2.0 * _PYR_VARIANCE * 4 ** len(shapes)  # one more halving and its doubling
+        if sigma * sigma - variance - pair < (2.0 * 2 ** len(shapes)) ** 2 or min(small.shape[:2]) < 32:
+            break
+        variance += pair
         shapes.append(small.shape[1::-1])
         small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
     rest = np.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
@@ -69,9 +72,7 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Windowed ``Ix Ix``, ``Ix Iy``, ``Iy Iy`` (one three-channel window)."""
-    s = _blur(cv2.merge([ix * ix, ix * iy, iy * iy]), sigma)
-    return s[..., 0], s[..., 1], s[..., 2]
+    return _blur(ix * ix, sigma), _blur(ix * iy, sigma), _blur(iy * iy, sigma)
 
 
 def _min_eigenvalue(sxx: np.ndarray, sxy: np.ndarray, syy: np.ndarray) -> np.ndarray:
@@ -95,7 +96,7 @@ def _level_count(shape: tuple[int, int], levels: int, min_side: int = 24) -> int
 
 
 @lru_cache(maxsize=16)
-def _grid(rows: int, cols: int) -> np.ndarray:
+def pixel_grid(rows: int, cols: int) -> np.ndarray:
     """Pixel coordinates ``(x, y)``, shape (rows, cols, 2) float32 (read-only, shared)."""
     x, y = np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32))
     grid = np.dstack([x, y])
@@ -121,12 +122,12 @@ def lucas_kanade_pair(
     sigma: float = 8.0,
     levels: int = 4,
     iterations: int = 5,
+    coarse_iterations: int = 2,
     finest_level: int = 0,
     min_eigenvalue: float = 1e-3,
     regularization: float = 1e-3,
     max_step: float = 1.0,
     tolerance: float = 1e-3,
-    median: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lucas-Kanade flow from ``prev`` to ``nxt``.
 
@@ -137,18 +138,23 @@ def lucas_kanade_pair(
     init : ndarray, shape (rows, cols, 2), optional
         Starting flow, px/frame (u = +x, v = +y).
     sigma : float
-        Standard deviation of the Gaussian window, px of the finest computed
-        level (at every level).  The default 8 suits faint texture and
-        sub-pixel motion (it averages noise); 4 is better at motion
-        boundaries (Sintel).
+        Standard deviation of the Gaussian window, px of the input frames;
+        the same number of pixels at every coarser level (divided by
+        ``2**finest_level`` when the refinement stops early, so the window
+        covers the same part of the scene).  The default 8 suits faint
+        texture and sub-pixel motion (it averages noise); 4 is better at
+        motion boundaries (Sintel).
     levels : int
         Pyramid levels (1 = no pyramid); fewer when the image is small.
     iterations : int
-        Warping iterations per level.
+        Warping iterations on the finest computed level.
+    coarse_iterations : int
+        Warping iterations on each coarser level (they only initialise the
+        next finer one; more changes little but the cost).
     finest_level : int
         Pyramid level the refinement stops at (0 = full resolution); the
-        flow is interpolated back to the full grid.  Clamped to the levels
-        available.
+        flow and confidence are interpolated back to the full grid.  Clamped
+        to the levels available.
     min_eigenvalue : float
         Pixels whose smaller structure-tensor eigenvalue is below this,
         (grey/px)^2, get confidence 0.
@@ -172,7 +178,7 @@ def lucas_kanade_pair(
     i1 = np.ascontiguousarray(nxt, dtype=np.float32)
     if i0.ndim != 2 or i0.shape != i1.shape:
         raise InputError(f"lucas_kanade_pair: frames must be equal (rows, cols), got {i0.shape} and {i1.shape}")
-    if levels < 1 or iterations < 1 or sigma <= 0 or finest_level < 0:
+    if levels < 1 or iterations < 1 or coarse_iterations < 1 or sigma <= 0 or finest_level < 0:
         raise InputError("lucas_kanade_pair: levels and iterations must be >= 1, sigma > 0, finest_level >= 0")
     count = _level_count(i0.shape, levels + finest_level)
     finest = min(finest_level, count - 1)
@@ -189,21 +195,23 @@ def lucas_kanade_pair(
             raise InputError(f"lucas_kanade_pair: init must be {i0.shape + (2,)}, got {init.shape}")
         flow = _resize_flow(np.nan_to_num(init), coarse_shape)
     step = np.float32(max_step)
+    sigma = sigma / 2**finest
     for level in range(count - 1, finest - 1, -1):
         a, b = pyramid[level]
         if flow.shape[:2] != a.shape:
             flow = _resize_flow(flow, a.shape)
         ax, ay = _gradients(a)
-        grid = _grid(*a.shape)
+        grid = pixel_grid(*a.shape)
         ridge = None
-        for _ in range(iterations):
+        for _ in range(iterations if level == finest else coarse_iterations):
             warped = cv2.remap(b, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             wx, wy = _gradients(warped)
             ix = cv2.addWeighted(ax, 0.5, wx, 0.5, 0.0)
             iy = cv2.addWeighted(ay, 0.5, wy, 0.5, 0.0)
             warped -= a
-            windowed = _blur(cv2.merge([ix * ix, ix * iy, iy * iy, ix * warped, iy * warped]), sigma)
-            sxx, sxy, syy, bx, by = cv2.split(windowed)
+            sxx, sxy, syy = _tensor(ix, iy, sigma)
+            bx = _blur(ix * warped, sigma)
+            by = _blur(iy * warped, sigma)
             if ridge is None:
                 ridge = np.float32(regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
             kxx = syy + ridge
@@ -222,8 +230,6 @@ def lucas_kanade_pair(
             flow += cv2.merge([du, dv])
             if float(np.abs(du[::4, ::4]).mean() + np.abs(dv[::4, ::4]).mean()) < tolerance:
                 break
-        if median:
-            flow = cv2.medianBlur(flow, median)
     # the tensor of the last iteration on the finest computed level, without the ridge
     confidence = _min_eigenvalue(sxx, sxy, syy)
     if finest > 0:

@@ -11,16 +11,20 @@ levels, multiplied by ``1 / (1 + (r / residual_scale)^2)`` where ``r`` is
 the Gaussian-averaged absolute brightness residual after warping the second
 frame by the flow (a flow that does not explain the pair is not trusted);
 0 where the eigenvalue is below ``min_eigenvalue`` (flat regions).
+
+Each thread keeps its own ``cv2.DISOpticalFlow`` per setting (creating one
+per pair costs time; sharing one between threads is not safe).
 """
 
 from __future__ import annotations
+
+import threading
 
 import cv2
 import numpy as np
 
 from palpate.perception.errors import InputError
-from palpate.perception.flow_lk import structure_tensor_min_eigenvalue
-from palpate.perception.preprocess import to_uint8
+from palpate.perception.flow_lk import pixel_grid, structure_tensor_min_eigenvalue
 
 __all__ = ["dis_pair", "farneback_pair", "warp_confidence"]
 
@@ -31,19 +35,39 @@ _DIS_PRESETS = {
 }
 
 
+_LOCAL = threading.local()  # one DIS object per thread and setting (an instance is not thread-safe)
+
+
+def _dis(preset: str, variational_iterations: int | None, patch_size: int | None) -> cv2.DISOpticalFlow:
+    cache = _LOCAL.__dict__.setdefault("dis", {})
+    key = (preset, variational_iterations, patch_size)
+    if key not in cache:
+        dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
+        if variational_iterations is not None:
+            dis.setVariationalRefinementIterations(int(variational_iterations))
+        if patch_size is not None:
+            dis.setPatchSize(int(patch_size))
+        cache[key] = dis
+    return cache[key]
+
+
 def _pair_uint8(
     prev: np.ndarray, nxt: np.ndarray, low: float | None, high: float | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    a = np.asarray(prev, np.float32)
-    b = np.asarray(nxt, np.float32)
+    a = np.ascontiguousarray(prev, np.float32)
+    b = np.ascontiguousarray(nxt, np.float32)
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"flow: frames must be equal (rows, cols), got {a.shape} and {b.shape}")
     if low is None or high is None:
         p_lo, p_hi = np.percentile(np.concatenate([a.ravel(), b.ravel()]), [0.1, 99.9])
         low = float(p_lo) if low is None else low
         high = float(p_hi) if high is None else high
-    stacked = to_uint8(np.stack([a, b]), low=low, high=high)
-    return a, b, stacked[0], stacked[1]
+    scale = 255.0 / max(high - low, 1e-6)
+
+    def to_uint8(frame: np.ndarray) -> np.ndarray:  # (x - low) * scale, saturated to 0..255
+        return cv2.convertScaleAbs(cv2.max(frame, float(low)), alpha=scale, beta=-low * scale)
+
+    return a, b, to_uint8(a), to_uint8(b)
 
 
 def warp_confidence(
@@ -72,14 +96,13 @@ def warp_confidence(
     -------
     ndarray, shape (rows, cols), float32
     """
-    rows, cols = prev.shape
-    grid = np.dstack(np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32)))
-    warped = cv2.remap(nxt, grid + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    residual = cv2.GaussianBlur(np.abs(warped - prev), (0, 0), sigma)
+    warped = cv2.remap(nxt, pixel_grid(*prev.shape) + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    residual = cv2.GaussianBlur(cv2.absdiff(warped, prev), (0, 0), sigma)
+    residual *= np.float32(1.0 / residual_scale)
     eig = structure_tensor_min_eigenvalue(prev, sigma)
-    conf = eig / (1.0 + (residual / np.float32(residual_scale)) ** 2)
+    conf = eig / (1.0 + residual * residual)
     conf[eig < min_eigenvalue] = 0.0
-    return conf.astype(np.float32)
+    return conf
 
 
 def dis_pair(
@@ -118,11 +141,7 @@ def dis_pair(
     if preset not in _DIS_PRESETS:
         raise InputError(f"dis: unknown preset {preset!r} (known: {', '.join(_DIS_PRESETS)})")
     a, b, a8, b8 = _pair_uint8(prev, nxt, low, high)
-    dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
-    if variational_iterations is not None:
-        dis.setVariationalRefinementIterations(int(variational_iterations))
-    if patch_size is not None:
-        dis.setPatchSize(int(patch_size))
+    dis = _dis(preset, variational_iterations, patch_size)
     if init is not None:  # DIS starts from a flow of the right size and type when given one
         flow = dis.calc(a8, b8, np.ascontiguousarray(np.nan_to_num(init), dtype=np.float32).copy())
     else:

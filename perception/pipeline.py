@@ -33,7 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -107,6 +107,14 @@ class AnalysisSettings:
         Automatic ROI: per-pixel harmonic energy over its noise share.
     roi_min_fraction : float
         Automatic ROI: share of the 99th percentile of harmonic energy.
+    analysis_scale : float
+        Analyse frames resized by this factor (area average), 1 = as given.
+        The squeeze's flow is smooth over the window of the flow backend,
+        so large frames (640x480) lose little at 0.5 and cost a quarter.
+        Flow parameters (e.g. LK's ``sigma``) are then in px of the resized
+        frames; every reported scalar (p, ROI, ``abs_flow``, E) is converted
+        back to px of the given frames, while the arrays of the result stay
+        at the analysis resolution.
     """
 
     filter: FilterSettings = field(default_factory=FilterSettings)
@@ -127,6 +135,7 @@ class AnalysisSettings:
     min_energy_per_gain2: float = field(default=1e-6, metadata={"ge": 0.0})
     roi_min_snr: float = field(default=4.0, metadata={"gt": 0.0})
     roi_min_fraction: float = field(default=0.05, metadata={"ge": 0.0, "lt": 1.0})
+    analysis_scale: float = field(default=1.0, metadata={"gt": 0.0, "le": 1.0})
 
     def __post_init__(self) -> None:
         if self.flow not in FLOW_BACKENDS:
@@ -144,7 +153,10 @@ class AnalysisResult:
     ``abs_flow_per_gain`` (divided by G), ``energy`` (E, px^2/frame^2) and
     ``energy_per_gain2``, ``snr``, ``center_xy``, ``axis_xy``, ``roi``,
     ``period_frames``, ``gain``, ``frames_used``, ``periodic``, ``note``;
-    ``timings`` gives the seconds spent per stage.
+    ``timings`` gives the seconds spent per stage.  Points, ROI, flow
+    magnitudes and energies are in px of the given frames; the arrays
+    (``mask``, ``frame_stats``, ``video`` ... ``harmonics``) are at the
+    analysis resolution, ``analysis_scale`` times the given one.
     """
 
     periodic: bool
@@ -176,6 +188,7 @@ class AnalysisResult:
     filtered: np.ndarray = field(repr=False)
     flow: FlowField = field(repr=False)
     harmonics: HarmonicFit = field(repr=False)
+    analysis_scale: float = 1.0
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""
@@ -204,6 +217,7 @@ class AnalysisResult:
             "gain": float(self.gain),
             "frames_used": int(self.frames_used),
             "flow_method": self.flow_method,
+            "analysis_scale": float(self.analysis_scale),
             "nu_form": "cycle-averaged (harmonic projection first); nu_per_frame is the paper's eq. 7",
             "note": self.note,
         }
@@ -236,7 +250,7 @@ def validate_clip(video: np.ndarray, period_frames: float) -> np.ndarray:
             f"{n} frames hold {n / period:.2f} periods of {period:.3f} frames; at least {MIN_PERIODS} are needed"
         )
     x = x.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(x)):
+    if not math.isfinite(float(x.sum(dtype=np.float64))):  # a float64 sum of float32 values overflows only with inf/NaN
         raise InputError("the video holds NaN or infinite grey levels")
     return x
 
@@ -271,6 +285,8 @@ def analyze_video(
     -------
     AnalysisResult
     """
+    if settings.analysis_scale < 1.0:
+        return _analyze_resized(video, period_frames, settings, gain, center_xy, axis_xy, roi)
     clock = time.perf_counter
     timings: dict[str, float] = {}
     start = clock()
@@ -408,6 +424,69 @@ def analyze_video(
     )
 
 
+def _resize_frames(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Every frame resized (area average) to ``size`` = (cols, rows); shape (n, rows, cols) float32."""
+    out = np.empty((video.shape[0], size[1], size[0]), np.float32)
+    for frame, dst in zip(video, out):
+        cv2.resize(frame, size, dst=dst, interpolation=cv2.INTER_AREA)
+    return out
+
+
+def _analyze_resized(
+    video: np.ndarray,
+    period_frames: float,
+    settings: AnalysisSettings,
+    gain: float | None,
+    center_xy: np.ndarray | None,
+    axis_xy: np.ndarray | None,
+    roi: tuple[int, int, int, int] | None,
+) -> AnalysisResult:
+    """``analyze_video`` on frames resized by ``settings.analysis_scale``, scalars back in given px.
+
+    Pixel centres map as ``x_small = (x + 0.5) s - 0.5`` (``cv2.resize``);
+    ROI edges as ``x_small = x s``.
+    """
+    start = time.perf_counter()
+    clip = validate_clip(video, period_frames)
+    n, rows, cols = clip.shape
+    size = (max(8, round(cols * settings.analysis_scale)), max(8, round(rows * settings.analysis_scale)))
+    sx, sy = size[0] / cols, size[1] / rows
+    small = _resize_frames(clip, size)
+    resize_s = time.perf_counter() - start
+    center = None
+    if center_xy is not None:
+        cx, cy = np.asarray(center_xy, np.float64).reshape(2)
+        center = np.array([(cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5])
+    region = None
+    if roi is not None:
+        geometry.roi_mask((rows, cols), roi)  # the given ROI must fit the given frames
+        x, y, w, h = roi
+        x0, y0 = min(round(x * sx), size[0] - 1), min(round(y * sy), size[1] - 1)
+        region = (x0, y0, max(1, min(round((x + w) * sx), size[0]) - x0), max(1, min(round((y + h) * sy), size[1]) - y0))
+    axis = None if axis_xy is None else np.asarray(axis_xy, np.float64).reshape(2) * (sx, sy)
+    result = analyze_video(
+        small, period_frames, replace(settings, analysis_scale=1.0), gain=gain, center_xy=center, axis_xy=axis,
+        roi=region,
+    )
+    axis = result.axis_xy / (sx, sy)  # a direction on the resized grid, back to the given one
+    result.axis_xy = axis / max(float(np.hypot(*axis)), 1e-300)
+    result.center_xy = np.array([(result.center_xy[0] + 0.5) / sx - 0.5, (result.center_xy[1] + 0.5) / sy - 0.5])
+    if roi is not None:
+        result.roi = tuple(int(v) for v in roi)
+    else:
+        x, y, w, h = result.roi
+        result.roi = (round(x / sx), round(y / sy), round(w / sx), round(h / sy))
+    length = math.sqrt(sx * sy)  # px of the resized frames per px of the given ones
+    result.abs_flow /= length
+    result.abs_flow_per_gain /= length
+    result.energy /= length**2
+    result.energy_per_gain2 /= length**2
+    result.detection_energy /= length**2
+    result.analysis_scale = length
+    result.timings = {"resize": resize_s, **result.timings}
+    return result
+
+
 @dataclass
 class _EnergyMaps:
     """Per-pixel harmonic and residual flow energy (px^2/frame^2, (rows, cols)) and the noise share."""
@@ -432,8 +511,7 @@ def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> 
     scale = settings.detection_scale
     small = prepared
     if scale < 1.0:
-        size = (max(8, round(cols * scale)), max(8, round(rows * scale)))
-        small = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in prepared])
+        small = _resize_frames(prepared, (max(8, round(cols * scale)), max(8, round(rows * scale))))
     params = dict(settings.flow_params)
     if settings.flow in ("dis", "farneback"):
         low, high = np.percentile(small.reshape(-1)[:: max(1, small.size // 1_000_000)], [0.1, 99.9])

@@ -26,7 +26,7 @@ from palpate.actuators.base import ActuatorState, Clock
 from palpate.actuators.limits import GuardedActuator
 from palpate.policy.rig import ContactSettings
 
-__all__ = ["Contact", "NoContactError", "find_contact", "move_to", "settle"]
+__all__ = ["Contact", "NoContactError", "find_contact", "move_to", "settle", "settled"]
 
 _log = logging.getLogger(__name__)
 
@@ -108,7 +108,8 @@ def move_to(
     while True:
         clock.sleep(1.0 / rate_hz)
         if command != target_mm:
-            command = target_mm if abs(target_mm - command) <= step else command + math.copysign(step, target_mm - command)
+            remaining = target_mm - command
+            command = target_mm if abs(remaining) <= step else command + math.copysign(step, remaining)
             actuator.command_opening(command)
         state = actuator.read_state()
         if trace is not None:
@@ -126,6 +127,13 @@ def move_to(
 def _mean_effort(readings: list[ActuatorState]) -> float:
     values = [r.effort for r in readings if math.isfinite(r.effort)]
     return float(np.mean(values)) if values else math.nan
+
+
+def settled(readings: list[ActuatorState]) -> tuple[float, float]:
+    """Mean opening (mm) and effort (device unit, NaN when unknown) over the second half of a hold."""
+    tail = readings[len(readings) // 2 :]
+    openings = [r.opening_mm for r in tail if math.isfinite(r.opening_mm)]
+    return (float(np.mean(openings)) if openings else math.nan), _mean_effort(tail)
 
 
 def find_contact(
@@ -190,9 +198,7 @@ def find_contact(
     hold = trace[-1][2]
     clock.sleep(1.0 / settings.rate_hz)  # a command needs time to pass the speed limit
     actuator.command_opening(hold)
-    readings = settle(actuator, clock, settings.settle_s)
-    opening = float(np.mean([r.opening_mm for r in readings[len(readings) // 2 :]]))
-    rest = _mean_effort(readings[len(readings) // 2 :])
+    opening, rest = settled(settle(actuator, clock, settings.settle_s))
     _log.info("contact at %.3f mm by %s (rest effort %.3g)", opening, detected_by, rest)
     return Contact(
         opening_mm=opening,

@@ -521,9 +521,11 @@ def draw_conditions(settings: GenerationSettings, trial_id: str) -> tuple[Pose, 
 
 
 def apply_lighting(video: np.ndarray, lighting: Lighting) -> np.ndarray:
-    """Multiply a video by a brightness level and a static linear gradient.
+    """Multiply an existing video by a brightness level and a static linear gradient.
 
-    (The flicker is rendered by the simulator.)
+    For relighting recordings only: the gain scales the video's noise too.
+    Generated trials are lit by the simulator itself, before its sensor
+    noise (:func:`palpate.mocks.render.illumination_map`, same convention).
 
     Parameters
     ----------
@@ -536,12 +538,9 @@ def apply_lighting(video: np.ndarray, lighting: Lighting) -> np.ndarray:
     ndarray, shape (n, rows, cols), float32
         Clipped to 0..255.
     """
-    _, rows, cols = video.shape
-    y, x = np.mgrid[0:rows, 0:cols].astype(np.float32)
-    angle = math.radians(lighting.gradient_deg)
-    # projection on the gradient direction (screen y is down: ccw means -y)
-    along = ((x - cols / 2) * math.cos(angle) - (y - rows / 2) * math.sin(angle)) / cols
-    gain = lighting.level * (1.0 + lighting.gradient * along)
+    from palpate.mocks.render import illumination_map
+
+    gain = illumination_map(video.shape[1:], lighting.level, lighting.gradient, lighting.gradient_deg)
     return np.clip(video * gain[None], 0, 255).astype(np.float32)
 
 
@@ -614,11 +613,13 @@ def generate_dataset(
             center_offset_px=(pose.x_px, pose.y_px),
             frame_fill=settings.frame_fill * pose.scale,
             flicker=lighting.flicker,
+            illumination_level=lighting.level,
+            illumination_gradient=lighting.gradient,
+            illumination_gradient_deg=lighting.gradient_deg,
             drive_stiffness_n_per_mm=settings.drive_stiffness_n_per_mm,
         )
-        video = apply_lighting(clip.video, lighting)
         video_name = "video.avi"
-        write_video(folder / video_name, video, settings.fps)
+        write_video(folder / video_name, clip.video, settings.fps)
         labels = TrialLabels(
             object=item.object,
             trial=item.trial,

@@ -17,9 +17,13 @@ Rules (used when no trained model is configured; thresholds in
   probed amplitude otherwise.
 * Graspable: the recommended closing reaches ``lift_effort`` (or, without
   effort sensing, the object is not fragile).
-* Confidence (0..1, rules): the fraction of the evidence that is in
-  place -- periodic flow well above threshold (SNR over twice its
-  threshold counts fully), statistics converged, and effort measured.
+* Confidence (0..1, rules).  Soft: the mean of three parts -- periodic
+  flow well above threshold (SNR over twice its threshold counts fully),
+  statistics converged (else 0.5), effort measured (else 0.5).  Rigid: 0.9
+  when effort rose without visible motion, 0.6 without effort sensing.
+  Fragile: 1.0 when the closing that did the damage was measured, else 0.8.
+* Closings are measured at the gripper's own position sensor, past the
+  contact opening; with compliant fingers the object sees less.
 
 With a trained model (``model:`` in the rig config, see
 :mod:`palpate.perception.classification`) the class and its probability
@@ -155,13 +159,15 @@ def _effort_at(x: np.ndarray, y: np.ndarray, closing: float) -> float:
     return float(np.interp(closing, x, y))
 
 
-def _confidence(findings: Findings) -> float:
-    parts = []
-    if math.isfinite(findings.snr):
-        parts.append(min(1.0, findings.snr / (2.0 * findings.snr_threshold)))
-    parts.append(1.0 if findings.converged else 0.5)
-    parts.append(1.0 if np.isfinite(np.asarray(findings.effort, float)).any() else 0.5)
-    return float(np.mean(parts)) if findings.status == "enough" else float(np.mean(parts[1:]) if parts else 0.5)
+def _confidence(findings: Findings, category: str) -> float:
+    """Rules' confidence, 0..1 (see the module docstring)."""
+    sensed = bool(np.isfinite(np.asarray(findings.effort, float)).any())
+    if category == "soft":
+        snr = min(1.0, findings.snr / (2.0 * findings.snr_threshold)) if math.isfinite(findings.snr) else 0.0
+        return float(np.mean([snr, 1.0 if findings.converged else 0.5, 1.0 if sensed else 0.5]))
+    if category == "rigid":
+        return 0.9 if sensed else 0.6  # effort rising without visible motion confirms the stiffness
+    return 1.0 if findings.damage_closing_mm is not None else 0.8  # damage was measured, not inferred
 
 
 def _classify(model: Any, features: Mapping[str, Any]) -> tuple[str, float] | None:
@@ -251,7 +257,7 @@ def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None)
                 f"; {cap:.2f} mm past contact (the most allowed or proved harmless) gives only "
                 f"{effort:.2f} {unit} of the {lift:g} {unit} needed to lift"
             )
-    object_class, confidence, source = None, _confidence(findings), "rules"
+    object_class, confidence, source = None, _confidence(findings, category), "rules"
     if model is not None:
         classified = _classify(model, findings.features)
         if classified is not None:

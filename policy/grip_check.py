@@ -23,7 +23,7 @@ import numpy as np
 
 from palpate.actuators.base import ActuatorState, Clock
 from palpate.actuators.limits import GuardedActuator
-from palpate.policy.contact import Contact, move_to, settle
+from palpate.policy.contact import Contact, move_to, settle, settled
 from palpate.policy.rig import DamageSettings, GripCheckSettings
 from palpate.policy.window import OperatorStopped, check_rest
 
@@ -153,31 +153,27 @@ def grip_check(
         start = len(out.trace)
         move_to(actuator, clock, contact.opening_mm - target, settings.speed_mm_s, rate_hz,
                 until=pressing_done, trace=out.trace)
-        clock.sleep(1.0 / rate_hz)
-        held = actuator.read_state()
-        actuator.command_opening(max(held.opening_mm, contact.opening_mm - target))
-        for state in settle(actuator, clock, settings.hold_s):  # holding, not pressing: no crush test here
-            out.trace.append((clock.now(), actuator.last_command_mm, state.opening_mm, state.effort))
+        if not peak["crushed"]:
+            clock.sleep(1.0 / rate_hz)
+            held = actuator.read_state()
+            actuator.command_opening(max(held.opening_mm, contact.opening_mm - target))
+            for state in settle(actuator, clock, settings.hold_s):  # holding, not pressing: no crush test here
+                out.trace.append((clock.now(), actuator.last_command_mm, state.opening_mm, state.effort))
         press = np.asarray(out.trace[start:], dtype=float).reshape(-1, 4)
         closing = float(contact.opening_mm - np.nanmin(press[:, 2]))
         peak_effort = float(np.nanmax(press[:, 3])) if np.isfinite(press[:, 3]).any() else math.nan
         previous_peak = out.peak_effort[-1] if out.peak_effort else math.nan
         out.closing_mm.append(closing)
         out.peak_effort.append(peak_effort)
-        move_to(actuator, clock, contact.opening_mm, settings.speed_mm_s, rate_hz, trace=out.trace)
-        rest = settle(actuator, clock, settings.rest_s)
-        tail = rest[len(rest) // 2 :]
-        rest_effort = float(np.nanmean([s.effort for s in tail])) if any(math.isfinite(s.effort) for s in tail) else math.nan
-        rest_opening = float(np.nanmean([s.opening_mm for s in tail]))
-        out.rest_effort.append(rest_effort)
-        crushed_now = peak["crushed"] or (
-            math.isfinite(previous_peak)
-            and previous_peak - peak_effort > max(damage.peak_effort_drop * previous_peak, damage.effort_tolerance)
-        )
-        if crushed_now:
+        weaker = math.isfinite(previous_peak) and previous_peak - peak_effort > max(
+            damage.peak_effort_drop * previous_peak, damage.effort_tolerance)
+        if peak["crushed"] or weaker:  # stop at once: the caller opens the jaws
             out.ended_by, out.damage_kind = "damage", "crushed"
             out.damage_reason = f"effort collapsed while pressing {closing:.2f} mm past contact: crushed"
             return out
+        move_to(actuator, clock, contact.opening_mm, settings.speed_mm_s, rate_hz, trace=out.trace)
+        rest_opening, rest_effort = settled(settle(actuator, clock, settings.rest_s))
+        out.rest_effort.append(rest_effort)
         problem = check_rest(contact, rest_opening, rest_effort, damage)
         if problem is not None:
             out.ended_by, out.damage_kind = "damage", "permanent_set"

@@ -2,7 +2,8 @@
 
 ::
 
-    connect, enable ─► contact ─► window k: squeeze at A_k, film, analyse at G = 1, 4, 16 ...
+    connect, enable ─► contact ─► still reference window (jaws held: the noise floor of E at each G)
+                                   ─► window k: squeeze at A_k, film, analyse at G = 1, 4, 16 ...
                                    │  ramp: enough? raise G (free) ... raise A (new window)
                                    │  damage between or during cycles? stop at once: fragile
                                    │  enough and converged (or out of windows)? ─► grip check
@@ -241,8 +242,18 @@ class _Probe:
         self.null_energy: dict[float, float] = {}
         self.harmless: list[tuple[float, float]] = []  # (deepest squeeze mm, peak effort) of undamaging windows
         self.geometry: dict[str, Any] | None = None  # p, a, ROI of the first accepted window, then held
+        self.started = False
 
     # -- records ---------------------------------------------------------------------
+    def write_start(self) -> None:
+        """The start record (once); ``device`` is None when the device never connected."""
+        if self.writer is None or self.started:
+            return
+        cfg = self.cfg
+        seed = cfg.camera.synthetic.scene.seed if cfg.camera.source == "synthetic" else None
+        self.writer.start(config=to_plain(cfg), seed=seed, device=self.result.device, limits=cfg.limits.describe())
+        self.started = True
+
     def _event(self, event: str, **payload: Any) -> None:
         if self.writer is not None:
             self.writer.event(event, **payload)
@@ -265,9 +276,7 @@ class _Probe:
         rig, cfg, res = self.rig, self.cfg, self.result
         info = rig.actuator.connect()
         res.device = to_plain(info)
-        if self.writer is not None:
-            seed = cfg.camera.synthetic.scene.seed if cfg.camera.source == "synthetic" else None
-            self.writer.start(config=to_plain(cfg), seed=seed, device=res.device, limits=cfg.limits.describe())
+        self.write_start()
         for line in cfg.limits.describe():
             _log.info(line)
         rig.camera.open()
@@ -518,6 +527,7 @@ def _finish(probe: _Probe) -> None:
         res.reason = f"{res.reason}; summarising failed: {exc}"
     finally:
         if probe.writer is not None:
+            probe.write_start()
             res.run_dir = str(probe.writer.path)
             probe.writer.stop(status=res.status, exit_code=res.exit_code, reason=res.reason, result=res.to_dict())
             probe.writer.close()

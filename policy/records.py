@@ -2,16 +2,20 @@
 
 Layout of a run folder::
 
-    <out>/<YYYYmmdd-HHMMSS>-<rig>-<object>/
+    <out>/<YYYYmmdd-HHMMSS>-<label>/
         records.jsonl        one JSON object per line, flushed and fsynced
+        reference.npz        the still window (jaws held at contact)
         window_000.npz       frames, timestamps and actuator trace of window 0
         ...
+        grip_check.npz       the grip check's trace
 
 The first record is ``start`` (resolved config, package versions, git
-commit, seed, device model and firmware, limits), then ``event`` records
-(``contact``, ``window``, ``ramp``, ``grip_check``, ...) in the order they
-happened, and last ``stop`` (status, exit code, reason, result) written on
-every exit path.  Array data of a window is written to its ``.npz`` first
+commit, seed, device model and firmware, limits), then ``event`` records in
+the order they happened (the probe writes ``contact``, ``reference`` (the
+still window), ``reference_analysis``, ``ramp`` (one per gain tried),
+``window`` (its file, stimulus, statistics and ramp decisions),
+``geometry``, ``statistics_restarted``, ``grip_check``), and last ``stop``
+(status, exit code, reason, result) written on every exit path.  Array data of a window is written to its ``.npz`` first
 (to a temporary name, then renamed), so a record never names a file that
 is not complete.  A run killed halfway is readable up to its last full
 line: :func:`read_run` ignores a torn final line and reports that the stop

@@ -36,7 +36,7 @@ from palpate.actuators.base import ActuatorState, Clock
 from palpate.actuators.limits import GuardedActuator
 from palpate.actuators.stimulus import SqueezeWaveform, StimulusEstimate, StimulusStreamer, estimate_stimulus
 from palpate.perception.pipeline import AnalysisResult, AnalysisSettings, analyze_video
-from palpate.policy.contact import Contact, settle
+from palpate.policy.contact import Contact, settle, settled
 from palpate.policy.ramp import Observation
 from palpate.policy.rig import DamageSettings, WindowSettings
 from palpate.sensing.base import FrameSource
@@ -237,11 +237,7 @@ class WindowRecorder:
         self._cycle, self._cycle_peak = 0, -math.inf
         streamer = StimulusStreamer(_Watch(self), self.clock, fps, on_tick=self._grab)
         streamer.run(waveform, settings.cycles)
-        rest = settle(self.actuator, self.clock, settings.settle_s)
-        tail = rest[len(rest) // 2 :]
-        rec.rest_opening_mm = float(np.nanmean([s.opening_mm for s in tail]))
-        efforts = [s.effort for s in tail if math.isfinite(s.effort)]
-        rec.rest_effort = float(np.mean(efforts)) if efforts else math.nan
+        rec.rest_opening_mm, rec.rest_effort = settled(settle(self.actuator, self.clock, settings.settle_s))
         rec.complete = True
         return rec
 

@@ -224,3 +224,32 @@ def test_cli_geometry_overrides_are_used(f1_clip, tmp_path, capsys):
     assert summary["axis_xy"] == pytest.approx([0.0, 1.0])
     assert summary["flow_method"] == "dis"
     assert summary["nu"] == pytest.approx(_true_cycle_nu(f1_clip), abs=0.05)
+
+
+def test_analysis_at_half_resolution_reports_in_the_given_pixels():
+    clip = render_clip(
+        get_object("F1"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=(256, 192),
+        center_offset_px=(10.0, -6.0), seed=5,
+    )
+    full = analyze_video(clip.video, PERIOD, AnalysisSettings(flow_params={"sigma": 16.0}))
+    half = analyze_video(clip.video, PERIOD, AnalysisSettings(analysis_scale=0.5))  # sigma 8 of the half frames
+    assert half.periodic and half.analysis_scale == pytest.approx(0.5)
+    assert half.mask.shape == (96, 128) and half.flow.flow.shape == (99, 96, 128, 2)
+    assert np.hypot(*(half.center_xy - clip.center_xy)) < 5.0
+    assert _angle_deg(half.axis_xy, clip.axis_xy) < 5.0
+    x, y, w, h = half.roi
+    assert clip.mask[y : y + h, x : x + w].sum() / clip.mask.sum() > 0.8
+    # magnitudes in px of the given frames: as the full-resolution analysis with the same window
+    assert half.abs_flow == pytest.approx(full.abs_flow, rel=0.15)
+    assert half.energy == pytest.approx(full.energy, rel=0.3)
+    assert half.nu == pytest.approx(full.nu, abs=0.03)
+    # given geometry in given px is mapped onto the half frames
+    given = analyze_video(
+        clip.video, PERIOD, AnalysisSettings(analysis_scale=0.5),
+        roi=mask_bounding_box(clip.mask), center_xy=clip.center_xy, axis_xy=clip.axis_xy,
+    )
+    assert given.roi == mask_bounding_box(clip.mask)
+    assert given.center_xy == pytest.approx(clip.center_xy)
+    fields = unit_fields(clip.mask.shape, clip.center_xy, clip.axis_xy)
+    truth = cycle_averaged_statistics(fit_harmonics(clip.flow, PERIOD, 3), fields, clip.mask)["par_a"]
+    assert given.nu == pytest.approx(truth, abs=0.03)

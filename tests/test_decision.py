@@ -68,7 +68,8 @@ def test_without_effort_sensing_rigid_uses_the_configured_closing():
 def test_decision_is_json():
     d = decide(findings("enough", closing=[1, 2], effort=[1, 3], safe=2.0), SETTINGS).to_dict()
     assert json.loads(json.dumps(d)) == d
-    assert set(d) >= {"graspable", "category", "class", "closing_past_contact_mm", "lift_effort", "confidence", "reason"}
+    keys = {"graspable", "category", "class", "closing_past_contact_mm", "lift_effort", "confidence", "reason"}
+    assert set(d) >= keys
 
 
 def test_a_trained_model_gives_the_class(tmp_path):

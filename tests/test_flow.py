@@ -68,3 +68,44 @@ def test_registry_names_and_unknown_method():
         get_backend("nope")
     with pytest.raises(InputError, match="at least 2 frames"):
         estimate_flow(np.zeros((1, 8, 8), np.float32))
+
+
+@pytest.mark.parametrize("method", ["lk", "dis"])
+def test_pairs_computed_in_threads_equal_the_sequential_result(rng, method):
+    image = _texture(rng)
+    video = np.stack([_shift(image, 0.4 * k, -0.3 * k) for k in range(6)])
+    one = estimate_flow(video, method, workers=1)
+    two = estimate_flow(video, method, workers=2)
+    np.testing.assert_array_equal(one.flow, two.flow)
+    np.testing.assert_array_equal(one.confidence, two.confidence)
+
+
+def test_lk_stopping_at_level_one_recovers_a_translation_with_full_grid_units(rng):
+    image = _texture(rng, shape=(192, 256), blur=3.0)
+    video = np.stack([image, _shift(image, 1.2, -0.7)])
+    full = estimate_flow(video, "lk")
+    half = estimate_flow(video, "lk", finest_level=1)
+    assert half.flow.shape == full.flow.shape and half.confidence.shape == full.confidence.shape
+    inner = np.zeros((192, 256), bool)
+    inner[24:-24, 24:-24] = True
+    truth = np.broadcast_to(np.array([1.2, -0.7], np.float32), (192, 256, 2))
+    assert endpoint_error(half.flow[0], truth, inner) < 0.1
+    # the confidence is in (grey/px)^2 of the given frames at either level
+    ratio = np.median(half.confidence[0][inner] / full.confidence[0][inner])
+    assert 0.4 < ratio < 1.6  # pyrDown smooths some gradient energy away; without the unit change it is ~2.5
+
+
+@pytest.mark.parametrize("sigma", [2.0, 4.0, 8.0, 16.0])
+def test_lk_window_is_a_centred_gaussian_of_the_stated_width(sigma):
+    from palpate.perception.flow_lk import _blur
+
+    impulse = np.zeros((256, 256), np.float32)
+    impulse[129, 128] = 1.0
+    window = _blur(impulse, sigma).astype(np.float64)
+    y, x = np.mgrid[0:256, 0:256]
+    mass = window.sum()
+    cx, cy = (window * x).sum() / mass, (window * y).sum() / mass
+    assert mass == pytest.approx(1.0, abs=1e-3)
+    assert (cx, cy) == pytest.approx((128.0, 129.0), abs=1e-3)
+    assert np.sqrt((window * (x - cx) ** 2).sum() / mass) == pytest.approx(sigma, rel=0.02)
+    assert np.sqrt((window * (y - cy) ** 2).sum() / mass) == pytest.approx(sigma, rel=0.02)

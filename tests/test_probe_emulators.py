@@ -36,7 +36,7 @@ def _dynamixel_overrides(port: str, name: str) -> list[str]:
         "limits.max_opening_mm=75", "limits.effort_unit=mA", "limits.max_effort=1100",
         "probe.contact.start_opening_mm=70", "probe.contact.effort_threshold=12",
         "probe.contact.stall_tolerance_mm=0.1", "probe.damage.effort_tolerance=6",
-        "decision.lift_effort=300", f"camera.synthetic.object={name}",
+        "decision.lift_effort=300", "probe.grip_check.step_mm=2.5", f"camera.synthetic.object={name}",
     ]
 
 

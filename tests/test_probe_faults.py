@@ -229,3 +229,10 @@ def test_a_run_killed_halfway_is_readable_up_to_its_last_record(tmp_path):
     assert run.start is not None and run.stop is None and not run.complete
     windows = run.of("window")
     assert windows and all((records.parent / w["file"]).is_file() for w in windows)
+
+
+def test_a_device_that_never_connects_still_leaves_a_readable_run(tmp_path):
+    rig, result, run = _probe(tmp_path, overrides=["actuator.mock.fail_after_calls=0"])
+    assert result.status == "device_fault" and result.exit_code == 3 and "connect" in result.reason
+    assert run.start is not None and run.start["device"] is None and run.stop["status"] == "device_fault"
+    assert rig.actuator.lifecycle is Lifecycle.CLOSED

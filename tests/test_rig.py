@@ -63,7 +63,8 @@ def test_each_kind_of_error_names_key_file_and_line(old, new, needle, message):
 
 def test_a_missing_driver_section_is_reported_at_the_actuator_mapping():
     text = _mock_text().replace("  driver: mock", "  driver: dynamixel", 1)
-    with pytest.raises(ConfigError, match=r"^rig.yaml:\d+: actuator: driver 'dynamixel' needs an actuator.dynamixel section"):
+    expected = r"^rig.yaml:\d+: actuator: driver 'dynamixel' needs an actuator.dynamixel section"
+    with pytest.raises(ConfigError, match=expected):
         parse_rig_config(text, source="rig.yaml")
 
 

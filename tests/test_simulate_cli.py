@@ -37,7 +37,7 @@ def test_simulate_writes_video_truth_and_meta(tmp_path, capsys) -> None:
     meta = yaml.safe_load((out / "meta.yaml").read_text())
     assert meta["object"] == "C2" and meta["fill_index"] == 2 and meta["fill_ml"] == pytest.approx(188.0)
     assert meta["files"]["codec"] == "FFV1" and meta["size"] == {"width": 64, "height": 48}
-    assert meta["object_spec"]["fill_bulge_ratio"] == pytest.approx(0.95)
+    assert meta["object_spec"]["fill_bulge_ratio"] == pytest.approx(get_object("C2").fill_bulge_ratio)
     assert oct(out.stat().st_mode & 0o777) != oct(0o700)  # an ordinary folder, not mkdtemp's private one
 
 

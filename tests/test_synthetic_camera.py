@@ -239,6 +239,38 @@ def test_noise_flicker_jitter_and_distractor() -> None:
     np.testing.assert_allclose(moving.flow[k][blob][:, 0], xs[k + 1] - xs[k], atol=1e-5)
 
 
+def test_illumination_level_and_gradient_come_before_the_noise() -> None:
+    """Level and ramp scale the scene; the sensor noise added after them keeps its sigma."""
+    spec = get_object("F1")
+    flat = dict(amplitude_mm=0.0, period_frames=8, n_frames=3, size=SMALL, background_contrast=0.0,
+                flicker=0.0, drift_per_s=0.0, jitter_px=0.0, seed=2)
+    background = render_clip(spec, noise_sigma=0.0, **flat).labels[0] == LABEL_BACKGROUND
+    assert background.sum() > 1000
+    for level in (0.5, 2.0):
+        clean = render_clip(spec, noise_sigma=0.0, illumination_level=level, **flat).video
+        noisy = render_clip(spec, noise_sigma=3.0, illumination_level=level, **flat).video
+        np.testing.assert_allclose(clean[:, background], 90.0 * level, rtol=1e-5)  # flat grey 90, scaled
+        assert (noisy - clean)[:, background].std() == pytest.approx(3.0, rel=0.05)  # not 3 * level
+    cols, rows = SMALL
+    x = np.arange(cols)
+    y = np.arange(rows)
+    unlit = render_clip(spec, noise_sigma=0.0, **flat).video[0]
+    for deg, ramp in ((0.0, 1.0 + 0.4 * (x[None, :] - cols / 2) / cols),  # brighter towards +x
+                      (90.0, 1.0 - 0.4 * (y[:, None] - rows / 2) / cols)):  # counter-clockwise: towards -y (up)
+        lit = render_clip(spec, noise_sigma=0.0, illumination_level=1.2, illumination_gradient=0.4,
+                          illumination_gradient_deg=deg, **flat).video[0]
+        expected = np.broadcast_to(1.2 * ramp, lit.shape)
+        np.testing.assert_allclose((lit / unlit)[background], expected[background], rtol=1e-5)
+        noisy = render_clip(spec, noise_sigma=3.0, illumination_level=1.2, illumination_gradient=0.4,
+                            illumination_gradient_deg=deg, **flat).video[0]
+        bright = background & (expected > 1.3)
+        dark = background & (expected < 1.1)
+        for side in (bright, dark):
+            assert side.sum() > 300 and (noisy - lit)[side].std() == pytest.approx(3.0, rel=0.1)
+    with pytest.raises(ValueError, match="illumination_level"):
+        SceneConfig(illumination_level=0.0)
+
+
 def test_bad_arguments_are_refused() -> None:
     spec = get_object("F1")
     with pytest.raises(ValueError, match="amplitude"):

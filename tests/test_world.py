@@ -81,7 +81,8 @@ def test_fill_stiffens_and_changes_bulge() -> None:
     spec = get_object("C2")
     empty, full = World(spec, fill_index=0), World(spec, fill_index=4)
     assert squeeze(full, 1.0) == pytest.approx(spec.fill_stiffness_factor * squeeze(empty, 1.0))
-    assert full.bulge_ratio == pytest.approx(0.95) and empty.bulge_ratio == pytest.approx(0.15)
+    assert full.bulge_ratio == pytest.approx(spec.fill_bulge_ratio) and empty.bulge_ratio == pytest.approx(spec.bulge_ratio)
+    assert full.bulge_ratio > empty.bulge_ratio + 0.5  # fuller: more fluid-like
 
 
 def test_snapshot_geometry() -> None:

@@ -161,6 +161,10 @@ def _finite(name: str, value: float) -> float:
     return number
 
 
+#: differences below this (mm) are float rounding, not clamps worth reporting
+CLAMP_REPORT_TOLERANCE_MM = 1e-9
+
+
 def limit(
     desired: float,
     previous: float,
@@ -196,7 +200,9 @@ def limit(
     output : float
         The opening to command in mm.
     clamped : bool
-        True when ``output != desired``.
+        True when ``output`` differs from ``desired`` by more than
+        ``CLAMP_REPORT_TOLERANCE_MM`` (float rounding of the speed bound
+        is applied but not reported as a clamp).
 
     Raises
     ------
@@ -221,7 +227,7 @@ def limit(
     else:
         low, high = max(low, reach_low), min(high, reach_high)
     output = min(max(desired, low), high)
-    return output, output != desired
+    return output, abs(output - desired) > CLAMP_REPORT_TOLERANCE_MM
 
 
 class GuardedActuator:

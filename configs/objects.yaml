@@ -29,8 +29,8 @@
 #   meet, the proportions differ:  B1 3.1, nu 1.00 -> 0.97;  C2 0.76 (the
 #   only squat one), sweeps nu 0.98 -> 0.83 with fill;  C3 1.7, 0.86 -> 0.83;
 #   B2 2.0, 0.72 -> 0.69;  T1 1.0, 0.65;  C1 1.2, 0.58 -> 0.56;  C4 1.9,
-#   0.43 -> 0.42 (nu of the rest shape; the bulge is the only lever).
-# - Bright surfaces are exposed with headroom (grey <= 160) and the
+#   0.43 -> 0.42 (true nu over the object at rest; empty -> full).
+# - The seven types' surfaces are exposed with headroom (grey <= 160) and the
 #   small-deflection bottles carry a printed label (texture), so the
 #   brightest lighting of a dataset (level 1.3, gradient +20 %) does not
 #   saturate them and their flow can be measured at 128x96.

@@ -24,6 +24,7 @@ guess).
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import cv2
@@ -53,22 +54,30 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     which is subtracted from the window's; the window is smooth, so nothing
     aliases, and it costs a fraction of a full-size 8-sigma kernel.
     """
-    variance = 0.0  # of the halvings and doublings so far, px^2 of the full grid
-    shapes = []
+    shapes, rest = _blur_plan(float(sigma), image.shape[0], image.shape[1])
     small = image
-    while True:
-        pair = 2.0 * _PYR_VARIANCE * 4 ** len(shapes)  # one more halving and its doubling
-        if sigma * sigma - variance - pair < (2.0 * 2 ** len(shapes)) ** 2 or min(small.shape[:2]) < 32:
-            break
-        variance += pair
-        shapes.append(small.shape[1::-1])
+    for _ in shapes:
         small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
-    rest = np.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
     if rest > 0.3:
         small = cv2.GaussianBlur(small, (0, 0), rest, borderType=cv2.BORDER_REPLICATE)
     for size in reversed(shapes):
         small = cv2.pyrUp(small, dstsize=size)
     return small
+
+
+@lru_cache(maxsize=64)
+def _blur_plan(sigma: float, rows: int, cols: int) -> tuple[tuple[tuple[int, int], ...], float]:
+    """The (cols, rows) of each level :func:`_blur` halves, and the Gaussian std left for the smallest."""
+    variance = 0.0  # of the halvings and doublings so far, px^2 of the full grid
+    shapes: list[tuple[int, int]] = []
+    while True:
+        pair = 2.0 * _PYR_VARIANCE * 4 ** len(shapes)  # one more halving and its doubling
+        if sigma * sigma - variance - pair < (2.0 * 2 ** len(shapes)) ** 2 or min(rows, cols) < 32:
+            break
+        variance += pair
+        shapes.append((cols, rows))
+        rows, cols = (rows + 1) // 2, (cols + 1) // 2
+    return tuple(shapes), math.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -222,13 +231,13 @@ def lucas_kanade_pair(
             du = sxy * by
             du -= kxx * bx
             du *= inv_det
-            np.clip(du, -step, step, out=du)
             dv = sxy * bx
             dv -= kyy * by
             dv *= inv_det
-            np.clip(dv, -step, step, out=dv)
-            flow += cv2.merge([du, dv])
-            if float(np.abs(du[::4, ::4]).mean() + np.abs(dv[::4, ::4]).mean()) < tolerance:
+            delta = cv2.merge([du, dv])
+            np.clip(delta, -step, step, out=delta)
+            flow += delta
+            if float(np.abs(delta[::4, ::4]).mean()) * 2.0 < tolerance:  # mean |du| + |dv|
                 break
     # the tensor of the last iteration on the finest computed level, without the ridge
     confidence = _min_eigenvalue(sxx, sxy, syy)

@@ -37,15 +37,7 @@ COMMANDS = {
 
 
 def _load_commands() -> dict[str, object]:
-    modules = {}
-    for name, module_name in COMMANDS.items():
-        full = f"palpate.policy.{module_name}"
-        try:
-            modules[name] = importlib.import_module(full)
-        except ModuleNotFoundError as exc:  # TODO(dev): remove once every command exists
-            if exc.name != full:
-                raise
-    return modules
+    return {name: importlib.import_module(f"palpate.policy.{module}") for name, module in COMMANDS.items()}
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:

@@ -7,10 +7,10 @@ import json
 import math
 from pathlib import Path
 
-from palpate.perception.classification import load_model
 from palpate.perception.features import classify_summary
 from palpate.perception.pipeline import AnalysisSettings, analyze_video
 from palpate.policy.config import load_config
+from palpate.policy.model_file import load_model
 from palpate.policy.dataset import LABELS_FILE, load_labels, load_trial, read_probe_window
 from palpate.policy.records import RECORDS_FILE
 from palpate.sensing.video_file import read_video

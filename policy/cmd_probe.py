@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = _dry_run_config(cfg, args.object, args.fill)
     model = None
     if cfg.model is not None:
-        from palpate.perception.classification import load_model
+        from palpate.policy.model_file import load_model
 
         model_path = Path(cfg.model)
         if not model_path.is_absolute():

@@ -14,8 +14,8 @@ from palpate.perception.classification import (
     cross_validate,
     fit_model,
     pca_scores,
-    save_model,
 )
+from palpate.policy.model_file import save_model
 from palpate.perception.features import (
     DEFAULT_FEATURE_SET,
     FEATURE_SETS,

@@ -15,11 +15,10 @@ from palpate.perception.classification import (
     TrainingSettings,
     cross_validate,
     fit_model,
-    load_model,
     pca_scores,
     predict,
-    save_model,
 )
+from palpate.policy.model_file import load_model, save_model
 from palpate.perception.errors import InputError
 
 NAMES = ("f0", "f1", "f2", "f3", "f4")

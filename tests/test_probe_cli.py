@@ -95,7 +95,8 @@ def test_demo_probes_soft_rigid_and_fragile(tmp_path, capsys):
 def test_a_configured_model_gives_the_class(tmp_path, capsys):
     import numpy as np
 
-    from palpate.perception.classification import TrainingSettings, fit_model, save_model
+    from palpate.perception.classification import TrainingSettings, fit_model
+    from palpate.policy.model_file import save_model
 
     rng = np.random.default_rng(7)
     names = ("normalized.par_a", "normalized.perp_a")

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from palpate.perception.classification import load_model, save_model
+from palpate.policy.model_file import load_model, save_model
 from palpate.policy.cli import main
 
 #: small enough for a fast test, large enough for >= 59 videos of 7 objects

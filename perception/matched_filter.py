@@ -21,8 +21,15 @@ with a Gaussian ``exp(-ln2 (d/bw)^2)`` or a Butterworth
 shape with ``d = | |w_n| - k/T |``.  ``1 - H_high - H_low`` is clipped to
 [0, 1].
 
-The filter is built one temporal-frequency slice at a time on the rfft grid,
-so it never holds more than one ``(rows, cols//2 + 1)`` plane of H.
+The 3-D DFT is taken in two steps: a real DFT along time, then, plane by
+plane, the spatial DFT.  H is diagonal in frequency, so each temporal
+frequency's plane is filtered on its own: where H does not vary in space
+(every plane away from ``w_n = 0`` when ``v_max`` is None: 0 between the
+harmonics, ``G H_n`` on them) the plane is scaled without any spatial DFT,
+and only the few planes near ``w_n = 0`` go through ``fft2``, H and
+``ifft2``.  The result equals the full 3-D filtering (to float32 rounding)
+at a fraction of its cost, and H is never held for more than one
+``(rows, cols)`` plane.
 """
 
 from __future__ import annotations
@@ -253,21 +260,29 @@ def matched_filter(
     if gain is not None:
         settings = _with_gain(settings, gain)
     period = _check_period(period_frames)
-    spectrum = scipy.fft.rfftn(x.astype(np.float32, copy=False), axes=(0, 1, 2), workers=-1)
-    freq_n, freq_r = _frequency_grid(x.shape)
+    n, rows, cols = x.shape
+    # temporal real DFT first: H is diagonal in frequency, so each temporal-frequency plane is
+    # filtered on its own, and only the planes where H varies in space need a spatial DFT
+    spectrum = scipy.fft.rfft(x.astype(np.float32, copy=False), axis=0, workers=-1)
+    freq_n = scipy.fft.rfftfreq(n)
+    fu = scipy.fft.fftfreq(cols).astype(np.float32)
+    fv = scipy.fft.fftfreq(rows).astype(np.float32)
+    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
     h_n = harmonic_response(freq_n, period, settings)
     plane = np.empty(freq_r.shape, np.float32)
     r_max = float(freq_r.max())
     for i, (f, h) in enumerate(zip(freq_n, h_n)):
         constant = _constant_plane(abs(float(f)), float(h), r_max, settings)
         if constant is None:
-            spectrum[i] *= filter_plane(f, float(h), freq_r, settings, out=plane)
+            spatial = scipy.fft.fft2(spectrum[i], workers=-1)
+            spatial *= filter_plane(f, float(h), freq_r, settings, out=plane)
+            spectrum[i] = scipy.fft.ifft2(spatial, workers=-1, overwrite_x=True)
         elif constant == 0.0:
             spectrum[i] = 0.0
         elif constant != 1.0:
             spectrum[i] *= np.float32(constant)
-    log.debug("matched filter: %s frames, T=%.3f, G=%.3g", x.shape[0], period, settings.gain)
-    return scipy.fft.irfftn(spectrum, s=x.shape, axes=(0, 1, 2), workers=-1, overwrite_x=True)
+    log.debug("matched filter: %s frames, T=%.3f, G=%.3g", n, period, settings.gain)
+    return scipy.fft.irfft(spectrum, n=n, axis=0, workers=-1, overwrite_x=True)
 
 
 _NEGLIGIBLE = 1e-7

@@ -140,3 +140,17 @@ def test_clahe_raises_local_contrast_of_faint_texture(rng):
     out = clahe(faint)
     assert out.dtype == np.float32 and out.shape == faint.shape
     assert out.std() > 5 * faint.std()
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [FilterSettings(gain=5.0), FilterSettings(gain=3.0, v_max_px_per_frame=0.5), FilterSettings(shape="butterworth")],
+)
+def test_plane_by_plane_filtering_equals_the_3d_dft_times_h(rng, settings):
+    import scipy.fft
+
+    video = (128 + 10 * rng.standard_normal((61, 18, 25))).astype(np.float32)
+    period = 61 / 5
+    h = filter_response(video.shape, period, settings)
+    direct = scipy.fft.irfftn(scipy.fft.rfftn(video.astype(np.float64)) * h, s=video.shape)
+    np.testing.assert_allclose(matched_filter(video, period, settings), direct, atol=2e-3)

@@ -51,7 +51,8 @@ def main() -> None:
     print(f"clip: F1, {args.frames} frames of {cols}x{rows} at {args.fps:g} fps = {duration:.2f} s "
           f"(rendered in {render_s:.1f} s, not timed); true nu {truth:.3f}; load average "
           + " ".join(f"{v:.2f}" for v in os.getloadavg()))
-    print(f"{'flow':<9}{'scale':>6}{'wall s':>8}{'cpu s':>8}{'x duration':>11}{'goal':>6}{'nu':>7}{'periodic':>9}  stages s")
+    print(f"{'flow':<9}{'scale':>6}{'wall s':>8}{'cpu s':>8}{'x duration':>11}{'goal':>6}{'nu':>7}{'periodic':>9}"
+          "  stages s")
     for scale in (float(v) for v in args.scales.split(",")):
         for label, method, params, goal in (("lk", "lk", {}, 1.0), ("dis", "dis", {}, 0.5),
                                             ("dis fast", "dis", {"preset": "fast"}, 0.5)):

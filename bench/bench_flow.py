@@ -2,8 +2,10 @@
 
 Pairs: Sintel alley_1 frames 2->3 (real ground truth, from ../shared/data or
 $PALPATE_DATA) and a synthetic textured pair with a known smooth sub-pixel
-flow.  Prints time, speed ratio and end-point error side by side (DIS and
-Farneback for reference).
+flow.  Prints wall time, CPU time (all threads of the process: on a shared
+machine the stabler measure of work; OpenCV uses several threads, skimage
+one), the speed ratios and end-point error side by side (DIS and Farneback
+for reference).  Best of ``repeat`` runs each.
 
     .venv/bin/python bench/bench_flow.py
 """
@@ -52,29 +54,32 @@ def _synthetic():
 
 
 def _time(fn, repeat=3):
-    best, out = float("inf"), None
+    """Best wall and best CPU seconds of ``repeat`` calls, and the last result."""
+    best, best_cpu, out = float("inf"), float("inf"), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - t0)
-    return best, out
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return best, best_cpu, out
 
 
 def main() -> None:
     cases = [c for c in (_sintel(), _synthetic()) if c is not None]
     lk, dis, farneback = get_backend("lk"), get_backend("dis"), get_backend("farneback")
-    print(f"{'pair':<24}{'method':<30}{'time s':>9}{'EPE px':>9}{'speed vs ilk':>14}")
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"{'pair':<24}{'method':<30}{'wall s':>8}{'cpu s':>8}{'EPE px':>8}{'wall vs ilk':>12}{'cpu vs ilk':>11}")
     for name, a, b, truth, mask in cases:
-        t_ilk, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7), repeat=1)
-        rows = [("skimage optical_flow_ilk r=7", t_ilk, np.dstack([uu, vv]))]
+        t_ilk, c_ilk, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7), repeat=2)
+        rows = [("skimage optical_flow_ilk r=7", t_ilk, c_ilk, np.dstack([uu, vv]))]
         for label, fn in (("palpate lk (sigma 8)", lambda: lk(a, b)[0]),
                           ("palpate lk (sigma 4)", lambda: lk(a, b, sigma=4.0)[0]),
                           ("opencv dis (medium)", lambda: dis(a, b)[0]),
                           ("opencv farneback", lambda: farneback(a, b)[0])):
-            t, flow = _time(fn)
-            rows.append((label, t, flow))
-        for label, t, flow in rows:
-            print(f"{name:<24}{label:<30}{t:>9.3f}{endpoint_error(flow, truth, mask):>9.3f}{t_ilk / t:>14.1f}")
+            rows.append((label, *_time(fn, repeat=5)))
+        for label, t, c, flow in rows:
+            print(f"{name:<24}{label:<30}{t:>8.3f}{c:>8.3f}{endpoint_error(flow, truth, mask):>8.3f}"
+                  f"{t_ilk / t:>12.1f}{c_ilk / c:>11.1f}")
 
 
 if __name__ == "__main__":

@@ -462,7 +462,8 @@ def _analyze_resized(
         geometry.roi_mask((rows, cols), roi)  # the given ROI must fit the given frames
         x, y, w, h = roi
         x0, y0 = min(round(x * sx), size[0] - 1), min(round(y * sy), size[1] - 1)
-        region = (x0, y0, max(1, min(round((x + w) * sx), size[0]) - x0), max(1, min(round((y + h) * sy), size[1]) - y0))
+        x1, y1 = min(round((x + w) * sx), size[0]), min(round((y + h) * sy), size[1])
+        region = (x0, y0, max(1, x1 - x0), max(1, y1 - y0))
     axis = None if axis_xy is None else np.asarray(axis_xy, np.float64).reshape(2) * (sx, sy)
     result = analyze_video(
         small, period_frames, replace(settings, analysis_scale=1.0), gain=gain, center_xy=center, axis_xy=axis,

@@ -22,6 +22,8 @@ Rules (used when no trained model is configured; thresholds in
   statistics converged (else 0.5), effort measured (else 0.5).  Rigid: 0.9
   when effort rose without visible motion, 0.6 without effort sensing.
   Fragile: 1.0 when the closing that did the damage was measured, else 0.8.
+* The reason names what was sensed (``Findings.sense``): nu and visible
+  deformation for vision, the pad's load against closing for touch.
 * Closings are measured at the gripper's own position sensor, past the
   contact opening; with compliant fingers the object sees less.
 
@@ -36,17 +38,20 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from palpate.policy.rig import DecisionSettings
 
-__all__ = ["Findings", "GraspDecision", "decide", "CATEGORY_OF_STATUS"]
+__all__ = ["Findings", "GraspDecision", "decide", "CATEGORY_OF_STATUS", "SENSES"]
 
 _log = logging.getLogger(__name__)
 
 CATEGORY_OF_STATUS = {"enough": "soft", "rigid": "rigid", "fragile": "fragile"}
+
+#: the senses findings can come from
+SENSES = ("vision", "touch")
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,10 @@ class Findings:
     features : dict
         The last accepted window's analysis summary, flattened with dots
         (:func:`palpate.perception.features.flatten_summary`), for a trained model.
+    sense : str
+        Which sense produced the status: ``vision`` (the camera's flow, the
+        probing loop) or ``touch`` (a tactile pad's loads); the reason is
+        worded after it.
     """
 
     status: str
@@ -100,6 +109,11 @@ class Findings:
     snr_threshold: float = 1.0
     probed_amplitude_mm: float = math.nan
     features: Mapping[str, Any] = field(default_factory=dict)
+    sense: Literal["vision", "touch"] = "vision"
+
+    def __post_init__(self) -> None:
+        if self.sense not in SENSES:
+            raise ValueError(f"Findings.sense must be one of {SENSES}, got {self.sense!r}")
 
 
 @dataclass(frozen=True)
@@ -189,6 +203,18 @@ def _classify(model: Any, features: Mapping[str, Any]) -> tuple[str, float] | No
     return result.labels[0], float(result.probabilities[0, best])
 
 
+def _what_was_sensed(findings: Findings, category: str) -> str:
+    """The first words of a soft or rigid reason, after the sense that found it."""
+    if findings.sense == "touch":
+        if category == "rigid":
+            return "rigid: the tactile pad felt the load rise steeply with little closing"
+        return "soft: the tactile pad felt the load rise gradually with closing"
+    if category == "rigid":
+        return "rigid: no visible deformation at the largest amplitude and gain"
+    nu = findings.statistics.get("nu", math.nan)
+    return f"soft: deformation measured (nu {nu:.2f})" if math.isfinite(nu) else "soft: deformation seen (nu not measured)"
+
+
 def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None) -> GraspDecision:
     """Turn the probe's findings into a grasp decision.
 
@@ -243,11 +269,7 @@ def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None)
             closing = settings.rigid_closing_mm if category == "rigid" else findings.probed_amplitude_mm
             closing, graspable = min(closing, cap), True
         effort = lift if graspable and sensed else (_effort_at(x, y, closing) if sensed else math.nan)
-        if category == "rigid":
-            reason = "rigid: no visible deformation at the largest amplitude and gain"
-        else:
-            nu = findings.statistics.get("nu", math.nan)
-            reason = f"soft: deformation measured (nu {nu:.2f})"
+        reason = _what_was_sensed(findings, category)
         if graspable and sensed:
             reason += f"; {lift:g} {unit} for lifting is reached {closing:.2f} mm past contact"
         elif graspable:

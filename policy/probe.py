@@ -10,6 +10,10 @@
                                    └► rigid / saturated: stop
     finally: open to contact or wider, torque off, close the camera, stop record
 
+The windows are :class:`WindowLoop` (the cooperative schemas of
+:mod:`palpate.policy.schemas` run the same one); the safe state is
+:meth:`palpate.policy.rig.Rig.close`.
+
 Statuses and exit codes (``EXIT_CODES``): ``enough`` 0 (the object was
 seen and measured); ``device_fault`` and ``camera_fault`` 3; ``rigid`` 4;
 ``fragile`` 5 (permanent set or crush detected, the probe stopped at
@@ -37,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from palpate.actuators.base import ActuatorError
+from palpate.actuators.base import ActuatorError, Clock
+from palpate.actuators.limits import GuardedActuator, SafetyLimits
 from palpate.perception.decomposition import COMPONENTS
 from palpate.perception.errors import InputError
 from palpate.perception.features import flatten_summary
@@ -48,7 +53,7 @@ from palpate.policy.decision import Findings, decide
 from palpate.policy.grip_check import GripCheckResult, grip_check
 from palpate.policy.ramp import Ramp
 from palpate.policy.records import RunWriter
-from palpate.policy.rig import Rig
+from palpate.policy.rig import DecisionSettings, Rig, RigConfig
 from palpate.policy.stiffness import fit_stiffness
 from palpate.policy.window import (
     DamageDetected,
@@ -61,9 +66,20 @@ from palpate.policy.window import (
     observation,
     period_of,
 )
+from palpate.sensing.base import FrameSource
 from palpate.sensing.errors import SourceError
 
-__all__ = ["EXIT_CODES", "StopRequest", "graded_sigint", "ProbeResult", "run_probe", "amplitude_ceiling"]
+__all__ = [
+    "EXIT_CODES",
+    "StopRequest",
+    "graded_sigint",
+    "ProbeResult",
+    "WindowLoop",
+    "WindowOutcome",
+    "run_probe",
+    "amplitude_ceiling",
+    "press_ceiling",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -161,24 +177,38 @@ class ProbeResult:
         return out
 
 
-def amplitude_ceiling(rig: Rig, contact_mm: float, period_s: float) -> float:
-    """Largest squeeze amplitude the limits allow for this contact and period, mm.
+def amplitude_ceiling(limits: SafetyLimits, contact_mm: float, period_s: float, fps: float) -> float:
+    """Largest squeeze amplitude the limits allow for this contact, period and frame rate, mm.
 
     The smallest of ``max_amplitude_mm``, the depth to the window's lower
-    edge, and ``max_speed * T / pi`` (the raised cosine's peak speed is
-    ``pi A / T``), less 1 % so no setpoint needs clamping.
+    edge, ``max_speed * T / pi`` (the raised cosine's peak speed is
+    ``pi A / T``) and ``max_step * T * fps / pi`` (one command per frame),
+    less 1 % so no setpoint needs clamping.
     """
-    lim = rig.actuator.limits
     ceiling = math.inf
-    if lim.max_amplitude_mm is not None:
-        ceiling = min(ceiling, lim.max_amplitude_mm)
-    if lim.min_opening_mm is not None:
-        ceiling = min(ceiling, contact_mm - lim.min_opening_mm)
-    if lim.max_speed_mm_s is not None:
-        ceiling = min(ceiling, lim.max_speed_mm_s * period_s / math.pi)
-    if lim.max_step_mm is not None:
-        ceiling = min(ceiling, lim.max_step_mm * period_s * rig.camera.fps / math.pi)
+    if limits.max_amplitude_mm is not None:
+        ceiling = min(ceiling, limits.max_amplitude_mm)
+    if limits.min_opening_mm is not None:
+        ceiling = min(ceiling, contact_mm - limits.min_opening_mm)
+    if limits.max_speed_mm_s is not None:
+        ceiling = min(ceiling, limits.max_speed_mm_s * period_s / math.pi)
+    if limits.max_step_mm is not None:
+        ceiling = min(ceiling, limits.max_step_mm * period_s * fps / math.pi)
     return 0.99 * ceiling
+
+
+def press_ceiling(limits: SafetyLimits, contact_mm: float, decision: DecisionSettings) -> float:
+    """Deepest press past contact a grip check may make, mm.
+
+    The smallest of ``decision.max_closing_fraction`` of the object's width,
+    99 % of ``max_amplitude_mm`` and the depth to the limits' lowest opening.
+    """
+    ceiling = decision.max_closing_fraction * contact_mm
+    if limits.max_amplitude_mm is not None:
+        ceiling = min(ceiling, 0.99 * limits.max_amplitude_mm)
+    if limits.min_opening_mm is not None:
+        ceiling = min(ceiling, contact_mm - limits.min_opening_mm)
+    return ceiling
 
 
 def _limits_report(rig: Rig, contact_mm: float | None, traces: list[np.ndarray]) -> dict[str, Any]:
@@ -219,6 +249,235 @@ def _limits_report(rig: Rig, contact_mm: float | None, traces: list[np.ndarray])
     }
 
 
+@dataclass(frozen=True)
+class WindowOutcome:
+    """How the windows ended: ``status`` ``enough``, ``rigid`` or ``saturated``, and why in words."""
+
+    status: str
+    reason: str
+
+
+class WindowLoop:
+    """The probing windows: a still reference, then windows of growing amplitude and gain until stable.
+
+    Each window is recorded (:class:`~palpate.policy.window.WindowRecorder`)
+    and checked for permanent set at rest, then analysed at the ramp's gain,
+    raising the gain on the same recording while the ramp asks for it; a
+    window the ramp calls enough is accepted: its nu and normalized
+    statistics feed a :class:`~palpate.policy.convergence.StatisticsTracker`,
+    and the loop ends once they are stable (``enough``), when the ramp ends
+    (``rigid``, ``saturated``) or after ``probe.max_windows`` windows.  The
+    first accepted window's centre, axis and ROI are held for the later
+    ones; a new amplitude starts the statistics and the geometry afresh.
+
+    Parameters
+    ----------
+    actuator : GuardedActuator
+        Enabled, resting at contact (its contact already set).
+    camera : FrameSource
+        Opened.
+    clock : Clock
+    config : RigConfig
+        ``probe.*`` and ``analysis`` settings.
+    contact : Contact
+    stop_requested : callable
+        Polled before each window and at each cycle boundary (operator stop).
+    on_event : callable ``(event, **payload)``, optional
+        Called with each event (``reference_analysis``, ``ramp``, ``geometry``,
+        ``statistics_restarted``).
+    on_recording : callable ``(recording, **payload)``, optional
+        Called with each recorded window (the reference has ``index`` -1),
+        with what the loop learnt of it (``trials``, ``stiffness`` or ``damage``).
+    on_window : callable ``(line)``, optional
+        Called with the summary of each analysed window (also kept in :attr:`windows`).
+
+    Attributes
+    ----------
+    windows : list of dict
+        One line per analysed window: A, G, E, SNR, nu, action, reason, stiffness.
+    accepted : list of (WindowRecording, dict)
+        The windows whose statistics are tracked, with their ``stats`` and ``summary``.
+    harmless : list of (float, float)
+        Deepest measured squeeze (mm) and peak effort of each window that left no permanent set.
+    statistics : dict
+        Tracked estimates, name -> ``{"value", "std", "windows"}``.
+    stiffness : dict or None
+        Stiffness fitted on the last accepted window.
+    last_snr : float
+        SNR of the last accepted window (NaN: none).
+    recording : WindowRecording or None
+        The window being recorded or recorded last.
+    pending : WindowRecording or None
+        A window cut short by an exception (kept for the records).
+    """
+
+    def __init__(
+        self,
+        actuator: GuardedActuator,
+        camera: FrameSource,
+        clock: Clock,
+        config: RigConfig,
+        contact: Contact,
+        *,
+        stop_requested: Callable[[], bool] = lambda: False,
+        on_event: Callable[..., None] | None = None,
+        on_recording: Callable[..., None] | None = None,
+        on_window: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.actuator, self.camera, self.clock = actuator, camera, clock
+        self.cfg, self.contact = config, contact
+        self.stop_requested = stop_requested
+        self._on_event, self._on_recording, self._on_window = on_event, on_recording, on_window
+        self.windows: list[dict[str, Any]] = []
+        self.accepted: list[tuple[WindowRecording, dict[str, Any]]] = []
+        self.harmless: list[tuple[float, float]] = []
+        self.statistics: dict[str, dict[str, float]] = {}
+        self.stiffness: dict[str, Any] | None = None
+        self.last_snr = math.nan
+        self.recording: WindowRecording | None = None
+        self.pending: WindowRecording | None = None
+        self.tracker = StatisticsTracker(config.probe.convergence, TRACKED)
+        self.reference: WindowRecording | None = None
+        self.null_energy: dict[float, float] = {}
+        self.geometry: dict[str, Any] | None = None
+
+    def _event(self, event: str, **payload: Any) -> None:
+        if self._on_event is not None:
+            self._on_event(event, **payload)
+
+    def _recorded(self, rec: WindowRecording, **payload: Any) -> None:
+        if self._on_recording is not None:
+            self._on_recording(rec, **payload)
+
+    def _record(self, index: int, amplitude_mm: float) -> WindowRecording:
+        """Record one window; a window cut short is kept in ``pending``."""
+        recorder = WindowRecorder(self.actuator, self.camera, self.clock, self.contact, self.cfg.probe.damage,
+                                  stop_requested=self.stop_requested)
+        try:
+            self.recording = recorder.record(index, amplitude_mm, self.cfg.probe.window)
+        except BaseException:
+            self.recording = self.pending = recorder.recording
+            raise
+        return self.recording
+
+    def _null_energy(self, gain: float) -> float:
+        """E of the still reference window at ``gain`` (analysed once per gain)."""
+        if gain not in self.null_energy:
+            analysis = analyze_window(self.reference, gain, self.cfg.analysis)
+            self.null_energy[gain] = float(analysis.result.energy)
+            self._event("reference_analysis", gain=gain, energy=analysis.result.energy, snr=analysis.result.snr)
+        return self.null_energy[gain]
+
+    def run(self) -> WindowOutcome:
+        """Record and analyse windows until the statistics are stable or the ramp ends.
+
+        Raises
+        ------
+        DamageDetected
+            Permanent set or crush in or after a window (stopped at once).
+        OperatorStopped
+            ``stop_requested()`` became true.
+        ActuatorError, SourceError, InputError
+            From the device, the camera or perception.
+        """
+        cfg, contact = self.cfg, self.contact
+        period = period_of(cfg.probe.window, self.camera.fps)
+        ceiling = amplitude_ceiling(self.actuator.limits, contact.opening_mm, period, self.camera.fps)
+        ramp = Ramp(cfg.probe.ramp, amplitude_max_mm=ceiling)
+        self.reference = self._record(-1, 0.0)
+        self._recorded(self.reference)
+        for index in range(cfg.probe.max_windows):
+            if self.stop_requested():
+                raise OperatorStopped(f"operator stop before window {index}")
+            rec = self._record(index, ramp.amplitude_mm)
+            problem = check_rest(contact, rec.rest_opening_mm, rec.rest_effort, cfg.probe.damage)
+            if problem is not None:
+                self._recorded(rec, damage=problem)
+                raise DamageDetected("permanent_set", f"{problem} after window {index}")
+            self.harmless.append((rec.deepest_mm(contact.opening_mm), max(rec.peak_effort, default=math.nan)))
+            achieved = achieved_stimulus(rec)
+            trials = []
+            while True:
+                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry)
+                step = ramp.observe(observation(rec, analysis, self._null_energy(ramp.gain)))
+                trials.append({"gain": analysis.result.gain, "action": step.action, "reason": step.reason,
+                               "analysis": analysis.summary()})
+                self._event("ramp", window=index, amplitude_mm=rec.amplitude_mm, gain=analysis.result.gain,
+                            energy=analysis.result.energy, snr=analysis.result.snr, action=step.action,
+                            reason=step.reason)
+                if step.action != "raise_gain":
+                    break
+            stiffness = fit_stiffness(
+                np.asarray([r[3] for r in rec.trace]), np.asarray([r[4] for r in rec.trace]),
+                contact.opening_mm, self.actuator.effort_unit,
+            )
+            line = {
+                "window": index, "amplitude_mm": rec.amplitude_mm, "gain": analysis.result.gain,
+                "energy": analysis.result.energy, "snr": analysis.result.snr, "nu": analysis.result.nu,
+                "action": step.action, "reason": step.reason,
+                "achieved_amplitude_mm": None if achieved is None else achieved.amplitude_mm,
+                "period_frames": analysis.period_frames,
+                "stiffness": None if stiffness is None else stiffness.to_dict(),
+            }
+            self.windows.append(line)
+            self._recorded(rec, trials=trials, stiffness=line["stiffness"])
+            if self._on_window is not None:
+                self._on_window(line)
+            if step.action == "enough":
+                self._accept(rec, analysis, stiffness)
+                if self.tracker.converged:
+                    return WindowOutcome(
+                        "enough", f"E and SNR above threshold and statistics stable after {index + 1} windows")
+            elif step.final:
+                return WindowOutcome(step.action, step.reason)
+        if self.accepted:
+            return WindowOutcome(
+                "enough", f"E and SNR above threshold; statistics not yet stable after {cfg.probe.max_windows} windows")
+        return WindowOutcome(
+            "rigid", f"{cfg.probe.max_windows} windows used without enough periodic flow: rigid or not visible")
+
+    def _restart_statistics(self, index: int) -> None:
+        """Statistics belong to one stimulus: a new amplitude starts them (and the geometry) afresh."""
+        self._event("statistics_restarted", window=index, discarded=len(self.accepted))
+        self.accepted.clear()
+        self.geometry = None
+        self.tracker = StatisticsTracker(self.cfg.probe.convergence, TRACKED)
+        self.statistics = {}
+
+    def _accept(self, rec: WindowRecording, analysis: Any, stiffness: Any) -> None:
+        r = analysis.result
+        if self.accepted and not math.isclose(self.accepted[-1][0].amplitude_mm, rec.amplitude_mm):
+            self._restart_statistics(rec.index)
+        if self.geometry is None:
+            self.geometry = {"center_xy": r.center_xy, "axis_xy": r.axis_xy, "roi": r.roi}
+            self._event("geometry", center_xy=r.center_xy, axis_xy=r.axis_xy, roi=r.roi, window=rec.index)
+        stats = {"nu": r.nu if r.nu is not None else math.nan}
+        stats.update({f"normalized_{k}": v for k, v in r.normalized_cycle.items()})
+        self.tracker.add(stats)
+        self.last_snr = float(r.snr)
+        self.accepted.append((rec, {"stats": stats, "summary": analysis.summary()}))
+        self.statistics = {
+            name: {"value": e.value, "std": e.std, "windows": e.windows} for name, e in self.tracker.estimates().items()
+        }
+        if stiffness is not None:
+            self.stiffness = stiffness.to_dict()
+
+    @property
+    def converged(self) -> bool:
+        """Whether the tracked statistics are stable."""
+        return bool(self.accepted) and self.tracker.converged
+
+    @property
+    def probed_amplitude_mm(self) -> float:
+        """Squeeze amplitude of the accepted windows, mm (NaN: none)."""
+        return self.accepted[-1][0].amplitude_mm if self.accepted else math.nan
+
+    @property
+    def summary(self) -> dict[str, Any] | None:
+        """Perception's summary of the last accepted window (None: none)."""
+        return self.accepted[-1][1]["summary"] if self.accepted else None
+
+
 class _Probe:
     """One run of the loop; keeps what it gathered so the ``finally`` can report it."""
 
@@ -233,15 +492,8 @@ class _Probe:
         self.result = ProbeResult()
         self.contact: Contact | None = None
         self.traces: list[np.ndarray] = []  # (opening, effort) measured, for the limits report
-        self.accepted: list[tuple[WindowRecording, dict[str, Any]]] = []
+        self.loop: WindowLoop | None = None
         self.grip = None
-        self.tracker = StatisticsTracker(self.cfg.probe.convergence, TRACKED)
-        self.last_snr = math.nan
-        self.pending: WindowRecording | None = None
-        self.reference: WindowRecording | None = None
-        self.null_energy: dict[float, float] = {}
-        self.harmless: list[tuple[float, float]] = []  # (deepest squeeze mm, peak effort) of undamaging windows
-        self.geometry: dict[str, Any] | None = None  # p, a, ROI of the first accepted window, then held
         self.started = False
 
     # -- records ---------------------------------------------------------------------
@@ -289,122 +541,20 @@ class _Probe:
         self.traces.append(contact.trace[:, 2:4])
         self._event("contact", opening_mm=contact.opening_mm, rest_effort=contact.rest_effort,
                     free_effort=contact.free_effort, detected_by=contact.detected_by)
-        status = self._windows(contact)
+        self.loop = WindowLoop(
+            rig.actuator, rig.camera, rig.clock, cfg, contact, stop_requested=lambda: self.stop.requested,
+            on_event=self._event, on_recording=self._save_window, on_window=self.on_window,
+        )
+        res.windows = self.loop.windows
+        outcome = self.loop.run()
+        status, res.reason = outcome.status, outcome.reason
         if status in ("enough", "rigid") and cfg.probe.grip_check.enabled:
             status = self._grip_check(contact) or status
         res.status = status
 
-    def _record(self, contact: Contact, index: int, amplitude_mm: float) -> WindowRecording:
-        """Record one window; a window cut short is kept in ``pending`` for the stop path."""
-        recorder = WindowRecorder(self.rig.actuator, self.rig.camera, self.rig.clock, contact,
-                                  self.cfg.probe.damage, stop_requested=lambda: self.stop.requested)
-        try:
-            return recorder.record(index, amplitude_mm, self.cfg.probe.window)
-        except BaseException:
-            self.pending = recorder.recording
-            raise
-
-    def _null_energy(self, gain: float) -> float:
-        """E of the still reference window at ``gain`` (analysed once per gain)."""
-        if gain not in self.null_energy:
-            analysis = analyze_window(self.reference, gain, self.cfg.analysis)
-            self.null_energy[gain] = float(analysis.result.energy)
-            self._event("reference_analysis", gain=gain, energy=analysis.result.energy, snr=analysis.result.snr)
-        return self.null_energy[gain]
-
-    def _windows(self, contact: Contact) -> str:
-        cfg, res = self.cfg, self.result
-        period = period_of(cfg.probe.window, self.rig.camera.fps)
-        ramp = Ramp(cfg.probe.ramp, amplitude_max_mm=amplitude_ceiling(self.rig, contact.opening_mm, period))
-        self.reference = self._record(contact, -1, 0.0)
-        self._save_window(self.reference)
-        for index in range(cfg.probe.max_windows):
-            if self.stop.requested:
-                raise OperatorStopped(f"operator stop before window {index}")
-            rec = self._record(contact, index, ramp.amplitude_mm)
-            problem = check_rest(contact, rec.rest_opening_mm, rec.rest_effort, cfg.probe.damage)
-            if problem is not None:
-                self._save_window(rec, damage=problem)
-                raise DamageDetected("permanent_set", f"{problem} after window {index}")
-            self.harmless.append((rec.deepest_mm(contact.opening_mm), max(rec.peak_effort, default=math.nan)))
-            achieved = achieved_stimulus(rec)
-            trials = []
-            while True:
-                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry)
-                step = ramp.observe(observation(rec, analysis, self._null_energy(ramp.gain)))
-                summary = analysis.summary()
-                trials.append({"gain": analysis.result.gain, "action": step.action, "reason": step.reason,
-                               "analysis": summary})
-                self._event("ramp", window=index, amplitude_mm=rec.amplitude_mm, gain=analysis.result.gain,
-                            energy=analysis.result.energy, snr=analysis.result.snr, action=step.action,
-                            reason=step.reason)
-                if step.action != "raise_gain":
-                    break
-            stiffness = fit_stiffness(
-                np.asarray([r[3] for r in rec.trace]), np.asarray([r[4] for r in rec.trace]),
-                contact.opening_mm, self.rig.actuator.effort_unit,
-            )
-            line = {
-                "window": index, "amplitude_mm": rec.amplitude_mm, "gain": analysis.result.gain,
-                "energy": analysis.result.energy, "snr": analysis.result.snr, "nu": analysis.result.nu,
-                "action": step.action, "reason": step.reason,
-                "achieved_amplitude_mm": None if achieved is None else achieved.amplitude_mm,
-                "period_frames": analysis.period_frames,
-                "stiffness": None if stiffness is None else stiffness.to_dict(),
-            }
-            res.windows.append(line)
-            self._save_window(rec, trials=trials, stiffness=line["stiffness"])
-            if self.on_window is not None:
-                self.on_window(line)
-            if step.action == "enough":
-                self._accept(rec, analysis, stiffness)
-                if self.tracker.converged:
-                    res.converged = True
-                    res.reason = f"E and SNR above threshold and statistics stable after {index + 1} windows"
-                    return "enough"
-            elif step.final:
-                res.reason = step.reason
-                return step.action
-        if self.accepted:
-            res.reason = f"E and SNR above threshold; statistics not yet stable after {cfg.probe.max_windows} windows"
-            return "enough"
-        res.reason = f"{cfg.probe.max_windows} windows used without enough periodic flow: rigid or not visible"
-        return "rigid"
-
-    def _restart_statistics(self, index: int) -> None:
-        """Statistics belong to one stimulus: a new amplitude starts them (and the geometry) afresh."""
-        self._event("statistics_restarted", window=index, discarded=len(self.accepted))
-        self.accepted.clear()
-        self.geometry = None
-        self.tracker = StatisticsTracker(self.cfg.probe.convergence, TRACKED)
-        self.result.statistics = {}
-
-    def _accept(self, rec: WindowRecording, analysis: Any, stiffness: Any) -> None:
-        r = analysis.result
-        if self.accepted and not math.isclose(self.accepted[-1][0].amplitude_mm, rec.amplitude_mm):
-            self._restart_statistics(rec.index)
-        if self.geometry is None:
-            self.geometry = {"center_xy": r.center_xy, "axis_xy": r.axis_xy, "roi": r.roi}
-            self._event("geometry", center_xy=r.center_xy, axis_xy=r.axis_xy, roi=r.roi, window=rec.index)
-        stats = {"nu": r.nu if r.nu is not None else math.nan}
-        stats.update({f"normalized_{k}": v for k, v in r.normalized_cycle.items()})
-        self.tracker.add(stats)
-        self.last_snr = float(r.snr)
-        self.accepted.append((rec, {"stats": stats, "summary": analysis.summary()}))
-        self.result.statistics = {
-            name: {"value": e.value, "std": e.std, "windows": e.windows} for name, e in self.tracker.estimates().items()
-        }
-        if stiffness is not None:
-            self.result.stiffness = stiffness.to_dict()
-
     def _grip_check(self, contact: Contact) -> str | None:
         cfg = self.cfg
-        lim = self.rig.actuator.limits
-        max_closing = cfg.decision.max_closing_fraction * contact.opening_mm
-        if lim.max_amplitude_mm is not None:
-            max_closing = min(max_closing, 0.99 * lim.max_amplitude_mm)
-        if lim.min_opening_mm is not None:
-            max_closing = min(max_closing, contact.opening_mm - lim.min_opening_mm)
+        max_closing = press_ceiling(self.rig.actuator.limits, contact.opening_mm, cfg.decision)
         self.grip = GripCheckResult(proof_effort=cfg.probe.grip_check.proof_factor * cfg.decision.lift_effort)
         try:
             grip_check(
@@ -425,32 +575,39 @@ class _Probe:
         return None
 
     # -- the end -----------------------------------------------------------------------
+    def collect(self) -> None:
+        """Copy what the windows found into the result (also after an exception)."""
+        loop, res = self.loop, self.result
+        if loop is not None:
+            res.statistics, res.stiffness, res.converged = loop.statistics, loop.stiffness, loop.converged
+
     def findings(self) -> Findings:
-        res, cfg = self.result, self.cfg
-        closing = [c for c, _ in self.harmless]
-        effort = [e for _, e in self.harmless]
+        res, cfg, loop = self.result, self.cfg, self.loop
+        harmless = [] if loop is None else loop.harmless
+        closing = [c for c, _ in harmless]
+        effort = [e for _, e in harmless]
         if self.grip is not None:
             closing += list(self.grip.closing_mm)
             effort += list(self.grip.peak_effort)
         contact = self.contact
         stats = {k: v["value"] for k, v in res.statistics.items()}
-        features = flatten_summary(self.accepted[-1][1]["summary"]) if self.accepted else {}
-        safe = max(closing[: len(self.harmless)], default=0.0)
+        summary = None if loop is None else loop.summary
+        safe = max(closing[: len(harmless)], default=0.0)
         damage_at = None
         if self.grip is not None:
             safe, damage_at = max(safe, self.grip.safe_closing_mm), self.grip.damage_closing_mm
-        elif res.status == "fragile" and self.pending is not None and contact is not None:
-            damage_at = self.pending.deepest_mm(contact.opening_mm)
+        elif res.status == "fragile" and loop is not None and loop.pending is not None and contact is not None:
+            damage_at = loop.pending.deepest_mm(contact.opening_mm)
         return Findings(
             status=res.status, reason=res.reason,
             contact_mm=None if contact is None else contact.opening_mm,
             effort_unit=self.rig.actuator.effort_unit,
             closing_mm=np.asarray(closing, float), effort=np.asarray(effort, float),
             safe_closing_mm=safe, damage_closing_mm=damage_at,
-            statistics=stats, converged=res.converged, snr=self.last_snr,
+            statistics=stats, converged=res.converged, snr=math.nan if loop is None else loop.last_snr,
             snr_threshold=cfg.probe.ramp.snr_threshold,
-            probed_amplitude_mm=self.accepted[-1][0].amplitude_mm if self.accepted else math.nan,
-            features=features,
+            probed_amplitude_mm=math.nan if loop is None else loop.probed_amplitude_mm,
+            features=flatten_summary(summary) if summary is not None else {},
         )
 
 
@@ -518,8 +675,9 @@ def _finish(probe: _Probe) -> None:
         res.reason = f"{res.reason}; but the safe state failed: {'; '.join(res.safe_state)}"
         res.status = "device_fault"
     try:
-        if probe.pending is not None:
-            probe._save_window(probe.pending, cut_short=res.reason)
+        probe.collect()
+        if probe.loop is not None and probe.loop.pending is not None:
+            probe._save_window(probe.loop.pending, cut_short=res.reason)
         res.limits = _limits_report(rig, res.contact_mm, probe.traces)
         res.decision = decide(probe.findings(), cfg.decision, model=probe.model).to_dict()
     except Exception as exc:  # noqa: BLE001 - the stop record must still be written

@@ -6,7 +6,8 @@ a :class:`Rig` by looking the driver up by name (``actuator.driver``), so no
 driver ever asks "am I a mock?".  Every actuator passes through
 :class:`palpate.actuators.limits.GuardedActuator`, and :meth:`Rig.close`
 brings every touched actuator to its safe state (open to the contact
-opening or wider, then torque off) even when one step fails.
+opening or wider, then torque off) even when one step fails
+(:func:`release_safely`, shared with the cooperative schemas).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import logging
 import time
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -47,6 +48,7 @@ __all__ = [
     "DecisionSettings",
     "RigConfig",
     "Rig",
+    "release_safely",
     "build_rig",
     "build_clock",
     "ElapsedClock",
@@ -298,11 +300,7 @@ class Rig:
     world: Any = None
 
     def close(self, *, opening_mm: float | None = None) -> list[str]:
-        """Bring the gripper to its safe state, then release the camera; every step is tried.
-
-        The gripper opens to ``max(opening_mm, contact)`` (or its last
-        command when neither is known) at the permitted speed, then torque
-        goes off and the driver closes; the camera is closed after that.
+        """Bring the gripper to its safe state, then release the camera (see :func:`release_safely`).
 
         Returns
         -------
@@ -310,24 +308,53 @@ class Rig:
             One line per step that failed (empty when all went well); each
             failure is also logged as an error.
         """
-        problems: list[str] = []
-        guard = self.actuator
+        return release_safely(self.actuator, [("camera", self.camera)], opening_mm=opening_mm,
+                              log_as=f"rig {self.config.name}")
+
+
+def release_safely(
+    actuator: GuardedActuator,
+    devices: Sequence[tuple[str, Any]] = (),
+    *,
+    opening_mm: float | None = None,
+    log_as: str = "rig",
+) -> list[str]:
+    """Safe state of a gripper and release of the devices around it, in order; every step is tried.
+
+    The gripper opens to ``max(opening_mm, contact)`` (or its last command
+    when neither is known) at the permitted speed if it is enabled and was
+    ever commanded, then torque goes off and the driver closes; then each
+    device's ``close()`` is called in the order given, whatever failed before.
+
+    Parameters
+    ----------
+    actuator : GuardedActuator
+    devices : sequence of (name, device)
+        Sensors to close after the gripper (a camera, a tactile pad, ...).
+    opening_mm : float, optional
+        Opening to release to, mm.
+    log_as : str
+        Prefix of the logged failures.
+
+    Returns
+    -------
+    list of str
+        One line per step that failed, e.g. ``"camera: close failed: ..."``.
+    """
+    steps: list[tuple[str, Callable[[], object]]] = []
+    if actuator.lifecycle is Lifecycle.ENABLED and actuator.last_command_mm is not None:
+        steps.append((f"{actuator.name}: safe open", lambda: actuator.safe_open(opening_mm)))
+    steps.append((f"{actuator.name}: close", actuator.close))
+    steps.extend((f"{name}: close", device.close) for name, device in devices)
+    problems: list[str] = []
+    for what, step in steps:
         try:
-            if guard.lifecycle is Lifecycle.ENABLED and guard.last_command_mm is not None:
-                guard.safe_open(opening_mm)
+            step()
         except Exception as exc:  # noqa: BLE001 - every device must still be released
-            problems.append(f"{guard.name}: safe open failed: {exc}")
-        try:
-            guard.close()
-        except Exception as exc:  # noqa: BLE001
-            problems.append(f"{guard.name}: close failed: {exc}")
-        try:
-            self.camera.close()
-        except Exception as exc:  # noqa: BLE001
-            problems.append(f"camera: close failed: {exc}")
-        for line in problems:
-            _log.error("rig %s: %s", self.config.name, line)
-        return problems
+            problems.append(f"{what} failed: {exc}")
+    for line in problems:
+        _log.error("%s: %s", log_as, line)
+    return problems
 
 
 @dataclass(frozen=True)

@@ -26,11 +26,13 @@ result shapes the hand (``preshape`` opens the jaws to that width plus a
 clearance, or wide without vision); then contact by touch (a tactile pad
 on the jaw) where one is present, else by effort (LOOP's
 :func:`~palpate.policy.contact.find_contact`); then the probes, by vision
-(LOOP's windows, ramp and perception) and by touch (stepped squeezes read
-by the pad); and ``decide`` (LOOP's :func:`~palpate.policy.decision.decide`).
+and by touch (stepped squeezes read by the pad); and ``decide`` (LOOP's :func:`~palpate.policy.decision.decide`).
+The vision probe is LOOP's own :class:`~palpate.policy.probe.WindowLoop`
+(still reference, ramp, statistics until stable), as in ``palpate probe``.
 
 Whatever happens, the jaws are opened past contact and torque goes off
-(:meth:`Resources.close`).
+(:meth:`Resources.close`, through the same
+:func:`~palpate.policy.rig.release_safely` as :meth:`Rig.close`).
 """
 
 from __future__ import annotations
@@ -39,13 +41,12 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 from scipy import ndimage
 
-from palpate.actuators.base import ActuatorError, Clock, Lifecycle
+from palpate.actuators.base import ActuatorError, Clock
 from palpate.actuators.limits import GuardedActuator
 from palpate.perception.depth import focus_of_expansion, segment_by_depth, time_until_adjacency_map
 from palpate.perception.errors import InputError
@@ -54,19 +55,10 @@ from palpate.perception.tactile import ForcelCalibration
 from palpate.policy.contact import Contact, NoContactError, find_contact, move_to, settle
 from palpate.policy.decision import Findings, decide
 from palpate.policy.grip_check import grip_check
-from palpate.policy.probe import amplitude_ceiling
-from palpate.policy.ramp import Ramp
-from palpate.policy.rig import RigConfig
+from palpate.policy.probe import WindowLoop, press_ceiling
+from palpate.policy.rig import RigConfig, release_safely
 from palpate.policy.stiffness import fit_stiffness
-from palpate.policy.window import (
-    DamageDetected,
-    WindowRecorder,
-    achieved_stimulus,
-    analyze_window,
-    check_rest,
-    observation,
-    period_of,
-)
+from palpate.policy.window import DamageDetected
 from palpate.sensing.base import FrameSource
 from palpate.sensing.errors import SourceError
 from palpate.sensing.tactile import TactileSource
@@ -188,34 +180,16 @@ class Resources:
         self.actuator.enable()
 
     def close(self, *, opening_mm: float | None = None) -> list[str]:
-        """Safe state: open to ``opening_mm`` or wider, torque off, release the sensors; each step tried.
+        """Safe state: open to ``opening_mm`` or wider, torque off, release the opened sensors; each step tried.
 
         Returns
         -------
         list of str
-            One line per step that failed.
+            One line per step that failed (see :func:`~palpate.policy.rig.release_safely`).
         """
-        problems: list[str] = []
-        guard = self.actuator
-        try:
-            if guard.lifecycle is Lifecycle.ENABLED and guard.last_command_mm is not None:
-                guard.safe_open(opening_mm)
-        except Exception as exc:  # noqa: BLE001 - every device must still be released
-            problems.append(f"{guard.name}: safe open failed: {exc}")
-        try:
-            guard.close()
-        except Exception as exc:  # noqa: BLE001
-            problems.append(f"{guard.name}: close failed: {exc}")
-        for name in ("camera", "touch"):
-            device = getattr(self, name)
-            if device is not None and name in self._opened:
-                try:
-                    device.close()
-                except Exception as exc:  # noqa: BLE001
-                    problems.append(f"{name}: close failed: {exc}")
-        for line in problems:
-            _log.error("schemas: %s", line)
-        return problems
+        sensors = [(name, getattr(self, name)) for name in ("camera", "touch")
+                   if name in self._opened and getattr(self, name) is not None]
+        return release_safely(self.actuator, sensors, opening_mm=opening_mm, log_as="schemas")
 
     def touch_load_n(self) -> tuple[float, np.ndarray]:
         """One pad reading as (total load N, per-forcel loads (rows, cols) N)."""
@@ -428,43 +402,23 @@ def _contact_by_touch(board: dict[str, Any], res: Resources, s: SchemaSettings) 
 
 
 def _probe_by_vision(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[str, Any]:
-    """Windows of growing amplitude and gain until the flow is enough (LOOP's ramp and perception)."""
-    cfg, contact = res.config, board["contact"]
-    period = period_of(cfg.probe.window, res.camera.fps)
-    rig_view = SimpleNamespace(actuator=res.actuator, camera=res.camera)  # what amplitude_ceiling reads
-    ramp = Ramp(cfg.probe.ramp, amplitude_max_mm=amplitude_ceiling(rig_view, contact.opening_mm, period))
-    windows: list[dict[str, Any]] = []
-    out: dict[str, Any] = {"status": "rigid", "windows": windows, "closing_mm": [], "effort": []}
-    for index in range(cfg.probe.max_windows):
-        recorder = WindowRecorder(res.actuator, res.camera, res.clock, contact, cfg.probe.damage)
-        try:
-            rec = recorder.record(index, ramp.amplitude_mm, cfg.probe.window)
-            problem = check_rest(contact, rec.rest_opening_mm, rec.rest_effort, cfg.probe.damage)
-            if problem is not None:
-                raise DamageDetected("permanent_set", f"{problem} after window {index}")
-        except DamageDetected as exc:
-            out.update(status="fragile", reason=str(exc), damage_closing_mm=ramp.amplitude_mm)
-            out["safe_closing_mm"] = max(out["closing_mm"], default=0.0)
-            return {"vision_probe": out}
-        achieved = achieved_stimulus(rec)
-        while True:
-            analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved)
-            step = ramp.observe(observation(rec, analysis))
-            if step.action != "raise_gain":
-                break
-        out["closing_mm"].append(rec.deepest_mm(contact.opening_mm))
-        out["effort"].append(max(rec.peak_effort) if rec.peak_effort else math.nan)
-        windows.append({"amplitude_mm": rec.amplitude_mm, "gain": analysis.result.gain,
-                        "energy": analysis.result.energy, "snr": analysis.result.snr, "action": step.action})
-        out["reason"] = step.reason
-        if step.action == "enough":
-            r = analysis.result
-            out.update(status="enough", nu=r.nu if r.nu is not None else math.nan, snr=float(r.snr),
-                       amplitude_mm=rec.amplitude_mm, summary=analysis.summary())
-            return {"vision_probe": out}
-        if step.final:
-            out["status"] = step.action
-            return {"vision_probe": out}
+    """LOOP's windows (still reference, ramp of amplitude and gain, convergence of the statistics)."""
+    contact = board["contact"]
+    loop = WindowLoop(res.actuator, res.camera, res.clock, res.config, contact)
+    out: dict[str, Any] = {"windows": loop.windows}
+    try:
+        outcome = loop.run()
+    except DamageDetected as exc:
+        out.update(status="fragile", reason=str(exc), damage_closing_mm=loop.recording.amplitude_mm)
+    else:
+        out.update(status=outcome.status, reason=outcome.reason)
+    out["closing_mm"] = [closing for closing, _ in loop.harmless]
+    out["effort"] = [effort for _, effort in loop.harmless]
+    if out["status"] == "fragile":
+        out["safe_closing_mm"] = max(out["closing_mm"], default=0.0)
+    elif loop.accepted:
+        out.update(statistics={k: v["value"] for k, v in loop.statistics.items()}, converged=loop.converged,
+                   snr=loop.last_snr, amplitude_mm=loop.probed_amplitude_mm, summary=loop.summary)
     return {"vision_probe": out}
 
 
@@ -476,13 +430,7 @@ def _probe_by_touch(board: dict[str, Any], res: Resources, s: SchemaSettings) ->
         return {}
     cfg, contact = res.config, board["contact"]
     base = board["touch_free_air_n"]
-    lim = res.actuator.limits
-    ceiling = math.inf
-    if lim.max_amplitude_mm is not None:
-        ceiling = min(ceiling, 0.99 * lim.max_amplitude_mm)
-    if lim.min_opening_mm is not None:
-        ceiling = min(ceiling, contact.opening_mm - lim.min_opening_mm)
-    ceiling = min(ceiling, cfg.decision.max_closing_fraction * contact.opening_mm)
+    ceiling = press_ceiling(res.actuator.limits, contact.opening_mm, cfg.decision)
     proof = cfg.probe.grip_check.proof_factor * cfg.decision.lift_effort
     rate = cfg.probe.contact.rate_hz
     dmg = cfg.probe.damage
@@ -532,12 +480,7 @@ def _grip_check_by_effort(board: dict[str, Any], res: Resources, s: SchemaSettin
         _log.info("grip check: not pressing an object the vision probe found fragile")
         return {}
     cfg, contact = res.config, board["contact"]
-    lim = res.actuator.limits
-    max_closing = cfg.decision.max_closing_fraction * contact.opening_mm
-    if lim.max_amplitude_mm is not None:
-        max_closing = min(max_closing, 0.99 * lim.max_amplitude_mm)
-    if lim.min_opening_mm is not None:
-        max_closing = min(max_closing, contact.opening_mm - lim.min_opening_mm)
+    max_closing = press_ceiling(res.actuator.limits, contact.opening_mm, cfg.decision)
     check = grip_check(
         res.actuator, res.clock, contact, cfg.probe.grip_check, cfg.probe.damage,
         lift_effort=cfg.decision.lift_effort, max_closing_mm=max_closing, rate_hz=cfg.probe.contact.rate_hz,
@@ -575,10 +518,12 @@ def _decide(board: dict[str, Any], res: Resources, s: SchemaSettings) -> dict[st
         effort=np.asarray(curve["effort"], float),
         safe_closing_mm=min(c["safe_closing_mm"] for c in damaged) if damaged else None,
         damage_closing_mm=min(c["damage_closing_mm"] for c in damaged) if damaged else None,
-        statistics={"nu": vision["nu"]} if vision is not None and "nu" in vision else {},
+        statistics=vision.get("statistics", {}) if vision is not None else {},
+        converged=vision.get("converged", False) if vision is not None else False,
         snr=vision.get("snr", math.nan) if vision is not None else math.nan,
         snr_threshold=res.config.probe.ramp.snr_threshold,
         probed_amplitude_mm=vision.get("amplitude_mm", math.nan) if vision is not None else math.nan,
+        sense="vision" if vision is not None else "touch",
     )
     decision = decide(findings, res.config.decision).to_dict()
     decision["senses"] = [name for name, p in (("vision", vision), ("touch", touch)) if p is not None]

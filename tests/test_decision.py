@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -82,3 +83,27 @@ def test_a_trained_model_gives_the_class(tmp_path):
     f = findings("enough", closing=[1, 2], effort=[1, 3], safe=2.0, features={"nu": 0.79, "normalized_par_p": 0.81})
     d = decide(f, SETTINGS, model=model)
     assert d.source == "model" and d.object_class == "F2" and d.confidence > 0.5
+
+
+def test_vision_findings_are_worded_after_what_the_camera_saw():
+    soft = decide(findings("enough", closing=[1, 2], effort=[1, 3], safe=2.0), SETTINGS)
+    rigid = decide(findings("rigid", closing=[0.4, 0.8], effort=[2.0, 4.0], safe=0.8), SETTINGS)
+    assert soft.reason.startswith("soft: deformation measured (nu 0.70)")
+    assert rigid.reason.startswith("rigid: no visible deformation")
+
+
+@pytest.mark.parametrize("status", ["enough", "rigid"])
+def test_touch_findings_are_worded_after_what_the_pad_felt(status):
+    seen = findings(status, closing=[0.4, 0.8, 12.0], effort=[0.1, 0.2, 2.5], safe=12.0)
+    felt = dataclasses.replace(seen, statistics={}, sense="touch")
+    d, by_vision = decide(felt, SETTINGS), decide(seen, SETTINGS)
+    assert d.reason.startswith(f"{'soft' if status == 'enough' else 'rigid'}: the tactile pad felt")
+    assert "nan" not in d.reason and "nu " not in d.reason and "visib" not in d.reason
+    # only the words change: category, closing and graspability are the same as from vision
+    assert (d.category, d.graspable, d.closing_past_contact_mm) == (
+        by_vision.category, by_vision.graspable, by_vision.closing_past_contact_mm)
+
+
+def test_an_unknown_sense_is_refused():
+    with pytest.raises(ValueError, match="sense"):
+        dataclasses.replace(findings("enough"), sense="smell")

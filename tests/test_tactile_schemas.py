@@ -38,6 +38,12 @@ def test_soft_foam_is_probed_and_grasped_with_whatever_senses_the_rig_has(mode):
     assert states["contact_by_effort"] == ("satisfied" if touch else "ran")
     assert states["grip_check_by_effort"] == ("satisfied" if touch else "ran")
     assert result.board["contact"].detected_by == ("touch" if touch else "effort")
+    if vision:  # LOOP's windows: the statistics ran until stable, as in `palpate probe`
+        seen = result.board["vision_probe"]
+        assert seen["converged"] and 0.0 < seen["statistics"]["nu"] < 1.0
+        assert f"nu {seen['statistics']['nu']:.2f}" in result.decision["reason"]
+    else:  # the reason speaks of what the pad felt, not of an unmeasured nu
+        assert "tactile pad" in result.decision["reason"] and "nan" not in result.decision["reason"]
     assert abs(result.board["contact"].opening_mm - 60.0) < 1.0  # F1 is 60 mm wide
     # 2 N for lifting at ~13.4 mm past contact through the 0.15 N/mm foam (LOOP's grip check finds 13.3 mm)
     assert result.decision["closing_past_contact_mm"] == pytest.approx(13.4, abs=0.6)

@@ -520,30 +520,6 @@ def draw_conditions(settings: GenerationSettings, trial_id: str) -> tuple[Pose, 
     return pose, lighting, amplitude, int(rng.integers(0, 2**31 - 1))
 
 
-def apply_lighting(video: np.ndarray, lighting: Lighting) -> np.ndarray:
-    """Multiply an existing video by a brightness level and a static linear gradient.
-
-    For relighting recordings only: the gain scales the video's noise too.
-    Generated trials are lit by the simulator itself, before its sensor
-    noise (:func:`palpate.mocks.render.illumination_map`, same convention).
-
-    Parameters
-    ----------
-    video : ndarray, shape (n, rows, cols), float32
-        Grey levels 0..255.
-    lighting : Lighting
-
-    Returns
-    -------
-    ndarray, shape (n, rows, cols), float32
-        Clipped to 0..255.
-    """
-    from palpate.mocks.render import illumination_map
-
-    gain = illumination_map(video.shape[1:], lighting.level, lighting.gradient, lighting.gradient_deg)
-    return np.clip(video * gain[None], 0, 255).astype(np.float32)
-
-
 def object_roi(mask: np.ndarray, margin: float) -> tuple[int, int, int, int]:
     """Bounding box ``(x, y, w, h)`` px of a mask ``(rows, cols)`` shrunk by ``margin`` of its size per side."""
     rows, cols = np.nonzero(mask)

@@ -12,9 +12,7 @@ from palpate.policy.dataset import (
     LABELS_FILE,
     PAPER_OBJECTS,
     GenerationSettings,
-    Lighting,
     TrialLabels,
-    apply_lighting,
     discover_trials,
     draw_conditions,
     generate_dataset,
@@ -49,15 +47,6 @@ def test_conditions_vary_per_trial_and_repeat_with_the_seed():
     poses = [draw_conditions(settings, f"B1_fill{i}_trial1")[0] for i in range(7)]
     assert all(abs(p.tilt_deg) <= settings.tilt_range_deg for p in poses)
     assert np.std([p.scale for p in poses]) > 0.02
-
-
-def test_lighting_level_and_gradient():
-    video = np.full((2, 20, 40), 100.0, np.float32)
-    lit = apply_lighting(video, Lighting(level=1.2, gradient=0.5, gradient_deg=0.0))
-    assert lit.shape == video.shape and lit.dtype == np.float32
-    assert lit[0, :, -1].mean() > lit[0, :, 0].mean()  # brighter towards +x
-    np.testing.assert_allclose(lit[0].mean(), 120.0, rtol=0.01)
-    np.testing.assert_allclose(lit[0, 10, -1] / lit[0, 10, 0], (1 + 0.5 * 19 / 40) / (1 - 0.5 * 20 / 40), rtol=1e-3)
 
 
 def test_generate_writes_videos_labels_and_resumes(tmp_path):

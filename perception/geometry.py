@@ -5,17 +5,39 @@ Conventions (DESIGN.md): points are ``(x, y)`` in pixels with x = column
 same frame.  A ROI is ``(x, y, w, h)`` in pixels: columns ``x .. x+w-1``,
 rows ``y .. y+h-1``.
 
-p and a come from the affine model of the periodic motion (p: its
-stagnation point, refined from the least-squares intersection of the motion
-lines; a: its direction of strongest strain).  The estimators work on the
-*harmonic amplitude* of the flow (the complex 2-vector ``C(x)`` of the
-flow's component at the stimulus frequency 1/T, see
-:func:`palpate.perception.statistics.fit_harmonics`), so noise that is not
-periodic has little weight.
+The estimators work on the *harmonic amplitude* of the flow (the complex
+2-vector ``C(x)`` of the flow's component at the stimulus frequency 1/T, see
+:func:`palpate.perception.statistics.fit_harmonics`; the flow is
+``Re(C exp(i w t))``), so noise that is not periodic has little weight.
+All parts of a squeeze move with one temporal phase, so the *in-phase*
+field ``Re(C exp(-i phi))`` (one global phase phi) carries the motion and
+the quadrature field ``Im(C exp(-i phi))`` measures the noise at the same
+frequency (:func:`coherent_region`, the automatic ROI).
+
+p and a come from the affine model ``V = A x + b`` of the in-phase field,
+fitted in the metric of the image's structure tensor (flow is trusted only
+along directions the image has gradients in, so the spurious tangential
+flow along strong edges does not tilt a; :func:`structure_metric`):
+
+- p is the stagnation point of that model, the point the flow converges
+  to (``A p + b = 0``), regularised toward the least-squares focus of the
+  motion lines where A does not fix it (a uniaxial squeeze);
+- a is the eigenvector of the symmetric strain ``(A + A^T) / 2`` whose
+  strain is *negative while the jaws close*: along a the object shortens,
+  across a it bulges (positive strain).  Which half-cycle closes the jaws
+  comes from the stimulus phase when the caller knows it; from the video
+  alone the larger strain is taken as the compression (the object's area
+  shrinks, bulge ratio < 1), and the axis is flagged *not confident* when
+  the two strains are too close to tell (e.g. a thin-walled cup that
+  ovalizes: compression and bulge equally large).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -25,13 +47,20 @@ __all__ = [
     "least_squares_focus",
     "motion_lines",
     "phase_aligned",
+    "global_phase",
+    "closing_phase",
+    "structure_metric",
     "affine_fit",
+    "SqueezeGeometry",
+    "squeeze_geometry",
     "estimate_center",
     "principal_axis",
+    "coherent_region",
     "periodic_region",
     "roi_mask",
     "mask_bounding_box",
 ]
+
 
 def least_squares_focus(
     points_xy: np.ndarray, directions_xy: np.ndarray, weights: np.ndarray | None = None
@@ -127,10 +156,24 @@ def _pixel_grid(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     return x.astype(np.float64), y.astype(np.float64)
 
 
-def phase_aligned(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Real motion field of in-phase periodic flow: ``Re(C exp(-i phi))`` with one global phase phi.
+def global_phase(amplitude: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """The one temporal phase phi (rad, modulo pi) of the periodic motion.
 
-    phi maximises the real part's energy over the mask (``phi = arg(sum C.C) / 2``).
+    ``phi = arg(sum C.C) / 2`` over the mask (default: every pixel)
+    maximises the energy of the in-phase field ``Re(C exp(-i phi))``; the
+    sign of that field (compression or release) is not fixed by it.
+
+    Parameters
+    ----------
+    amplitude : ndarray, shape (rows, cols, 2), complex
+    mask : ndarray, shape (rows, cols), bool, optional
+    """
+    c = amplitude.reshape(-1, 2) if mask is None else amplitude[mask]
+    return float(0.5 * np.angle(np.sum(c * c)))
+
+
+def phase_aligned(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Real motion field of in-phase periodic flow: ``Re(C exp(-i phi))``, phi from :func:`global_phase`.
 
     Parameters
     ----------
@@ -142,19 +185,93 @@ def phase_aligned(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
     ndarray, shape (rows, cols, 2), float64
         px/frame (u, v); sign arbitrary (compression or release).
     """
-    c = amplitude[mask]
-    phi = 0.5 * np.angle(np.sum(c * c))
-    return np.real(amplitude * np.exp(-1j * phi))
+    return np.real(amplitude * np.exp(-1j * global_phase(amplitude, mask)))
 
 
-def affine_fit(field_xy: np.ndarray, mask: np.ndarray, *, robust_iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def closing_phase(stimulus_phase_rad: float, period_frames: float) -> float:
+    """Phase ``w t_c`` (rad) of the flow's harmonic at the instant the jaws close fastest.
+
+    The stimulus convention is that of the achieved-stimulus estimator:
+    the jaw opening of video frame k is ``offset + r cos(w k - phase)``,
+    ``w = 2 pi / T`` (phase 0: frame 0 is the widest opening, as for
+    ``contact - A (1 - cos w k) / 2``).  The opening falls fastest at
+    ``w k = phase + pi / 2``; flow frame t spans video frames t -> t+1, so
+    in flow frames that is ``w t_c = phase + pi / 2 - w / 2``, and the flow
+    there is ``Re(C exp(i w t_c))``.
+    """
+    if not (math.isfinite(stimulus_phase_rad) and math.isfinite(period_frames) and period_frames > 0):
+        raise InputError(f"closing_phase: need a finite phase and period > 0, got {stimulus_phase_rad}, {period_frames}")
+    w = 2.0 * math.pi / period_frames
+    return float(stimulus_phase_rad + 0.5 * math.pi - 0.5 * w)
+
+
+def structure_metric(image: np.ndarray, sigma: float, *, power: float = 2.0) -> np.ndarray:
+    """How far flow can be trusted per direction: the normalised structure tensor of an image.
+
+    ``J = G_sigma * [[Ix Ix, Ix Iy], [Ix Iy, Iy Iy]]`` (the Lucas-Kanade
+    window), divided by its largest eigenvalue and raised to ``power``: 1
+    along the pixel's strongest gradient, ``(l_min / l_max)^power`` along the
+    weakest.  Flow error is largest along the weak direction (the tangent of
+    an edge, where pixelated edges even fake motion), so residuals weighted
+    by this matrix discount it.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, cols)
+        Grey levels (e.g. the temporal mean of the analysed video).
+    sigma : float
+        Window, px (the flow backend's window).
+    power : float
+        Sharpening exponent (> 0).
+
+    Returns
+    -------
+    ndarray, shape (rows, cols, 2, 2), float64
+        Symmetric positive semi-definite; all zero where the image is flat.
+    """
+    img = np.asarray(image, np.float64)
+    if img.ndim != 2 or sigma <= 0 or power <= 0:
+        raise InputError(f"structure_metric: need a (rows, cols) image, sigma > 0, power > 0; got {img.shape}, {sigma}, {power}")
+    ix = ndimage.sobel(img, axis=1) / 8.0
+    iy = ndimage.sobel(img, axis=0) / 8.0
+    j = np.empty(img.shape + (2, 2))
+    j[..., 0, 0] = ndimage.gaussian_filter(ix * ix, sigma)
+    j[..., 1, 1] = ndimage.gaussian_filter(iy * iy, sigma)
+    j[..., 0, 1] = j[..., 1, 0] = ndimage.gaussian_filter(ix * iy, sigma)
+    values, vectors = np.linalg.eigh(j)
+    top = values[..., 1:2]
+    scaled = np.divide(np.maximum(values, 0.0), top, out=np.zeros_like(values), where=top > 0) ** power
+    return np.einsum("...ik,...k,...jk->...ij", vectors, scaled, vectors)
+
+
+def affine_fit(
+    field_xy: np.ndarray,
+    mask: np.ndarray,
+    *,
+    metric: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+    robust_iterations: int = 3,
+) -> tuple[np.ndarray, np.ndarray]:
     """Robust weighted least-squares affine model ``V(x) = A x + b`` of a motion field over a mask.
 
-    Weights start as the square root of the vectors' lengths (still pixels
-    count little); ``robust_iterations`` reweightings with a Cauchy weight
-    of the residual (scale: 2 x the median absolute residual) then discount
-    pixels the affine deformation does not explain, such as rigid jaws that
-    move as a whole.
+    Minimises ``sum_i w_i r_i^T M_i r_i`` with the residual
+    ``r_i = V_i - A x_i - b``, the per-pixel metric ``M_i`` (identity when
+    ``metric`` is None; see :func:`structure_metric`) and the weights
+    ``w_i`` (default: the square root of the vectors' lengths, so still
+    pixels count little).  ``robust_iterations`` reweightings with a Cauchy
+    weight of the residual (scale: 2 x the median residual length) then
+    discount pixels the affine deformation does not explain, such as rigid
+    jaws that move as a whole.
+
+    Parameters
+    ----------
+    field_xy : ndarray, shape (rows, cols, 2)
+        px/frame.
+    mask : ndarray, shape (rows, cols), bool
+    metric : ndarray, shape (rows, cols, 2, 2), optional
+    weights : ndarray, shape (rows, cols), optional
+        Non-negative.
+    robust_iterations : int
 
     Returns
     -------
@@ -164,105 +281,259 @@ def affine_fit(field_xy: np.ndarray, mask: np.ndarray, *, robust_iterations: int
         px/frame.
     """
     y, x = np.nonzero(mask)
-    v = field_xy[mask]
-    base = np.sqrt(np.hypot(v[:, 0], v[:, 1]))
-    design = np.column_stack([x, y, np.ones_like(x)]).astype(np.float64)
+    if x.size < 3:
+        raise InputError(f"affine_fit: need at least 3 pixels, got {x.size}")
+    v = np.asarray(field_xy, np.float64)[mask]
+    base = np.sqrt(np.hypot(v[:, 0], v[:, 1])) if weights is None else np.asarray(weights, np.float64)[mask]
+    m = np.broadcast_to(np.eye(2), (x.size, 2, 2)) if metric is None else np.asarray(metric, np.float64)[mask]
+    design = np.column_stack([x, y, np.ones_like(x)]).astype(np.float64)  # (k, 3)
+    # theta = [A00, A01, b0, A10, A11, b1]; J_i (2, 6) = blockdiag(design_i, design_i)
+    mdd = m[:, :, :, None, None] * (design[:, None, None, :, None] * design[:, None, None, None, :])  # (k,2,2,3,3)
     w = base
     for iteration in range(robust_iterations + 1):
-        coef, *_ = np.linalg.lstsq(design * w[:, None], v * w[:, None], rcond=None)
+        normal = np.einsum("k,kijab->iajb", w, mdd).reshape(6, 6)
+        rhs = np.einsum("k,kij,kj,ka->ia", w, m, v, design).reshape(6)
+        try:
+            theta = np.linalg.solve(normal, rhs)
+        except np.linalg.LinAlgError:
+            theta = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+        coef = theta.reshape(2, 3)
         if iteration == robust_iterations:
             break
-        residual = np.hypot(*(v - design @ coef).T)
+        residual = np.hypot(*(v - design @ coef.T).T)
         scale = 2.0 * float(np.median(residual)) + 1e-12
-        w = base / np.sqrt(1.0 + (residual / scale) ** 2)
-    return coef[:2].T, coef[2]
+        w = base / (1.0 + (residual / scale) ** 2)
+    return coef[:, :2].copy(), coef[:, 2].copy()
 
 
-def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, prior_weight: float = 1e-3) -> np.ndarray:
-    """Centre of compression p: the point the periodic motion converges to.
+@dataclass(frozen=True)
+class SqueezeGeometry:
+    """Centre p, axis a and how sure the axis is.
 
-    First the lines through each masked pixel along its direction of
-    periodic motion are intersected with :func:`least_squares_focus`,
-    weighted by the motion's strength (two weak lines through the
-    strength-weighted centroid, ``prior_weight`` of the total weight, keep
-    the point defined when all lines are parallel, as in a purely uniaxial
-    squeeze).  That point ``p0`` is then refined as the stagnation point of
-    the affine model ``V = A x + b`` of the phase-aligned motion, solving
-    ``A p = -b`` in least squares with a small pull toward ``p0``, so a ROI
-    that is not symmetric about p does not bias it.
-
-    Parameters
+    Attributes
     ----------
-    amplitude : ndarray, shape (rows, cols, 2), complex
-        Harmonic amplitude of the flow per pixel.
-    mask : ndarray, shape (rows, cols), bool
-        Pixels to use.
-    prior_weight : float
-        Weight of the centroid lines relative to the sum of all weights.
-
-    Returns
-    -------
-    ndarray, shape (2,)
-        p as ``(x, y)`` in px.
+    center_xy : ndarray, shape (2,)
+        p, px.
+    axis_xy : ndarray, shape (2,)
+        a, unit vector, sign fixed so that it points down the image
+        (``a_y > 0``, or ``a_x > 0`` when horizontal).
+    axis_confident : bool
+        False when the compression cannot be told from the bulge.
+    axis_source : str
+        ``"stimulus phase"`` or ``"video (larger strain)"``.
+    strain_along, strain_across : float
+        In-phase strain along and across a at the closing phase, 1/frame
+        (negative along a while the jaws close; the ratio of their sizes
+        is what the video-only decision rests on).
+    phase_agreement : float or None
+        ``|cos|`` of the angle between the stimulus's closing phase and the
+        video's motion phase (1: in phase); None without a stimulus phase.
     """
-    if not np.any(mask):
-        raise InputError("estimate_center: the mask is empty")
+
+    center_xy: np.ndarray
+    axis_xy: np.ndarray
+    axis_confident: bool
+    axis_source: str
+    strain_along: float
+    strain_across: float
+    phase_agreement: float | None
+
+
+def _motion_focus(amplitude: np.ndarray, mask: np.ndarray, prior_weight: float) -> np.ndarray:
+    """Least-squares focus of the lines along each pixel's periodic motion, weighted by its strength.
+
+    Two weak lines through the strength-weighted centroid (``prior_weight``
+    of the total weight) keep it defined when all lines are parallel.
+    """
     direction, strength = motion_lines(amplitude[mask])
     x, y = _pixel_grid(mask.shape)
     points = np.stack([x[mask], y[mask]], axis=-1)
     total = float(strength.sum())
-    if total <= 0:
-        raise InputError("estimate_center: no periodic motion inside the mask")
+    if not total > 0:
+        raise InputError("no periodic motion inside the mask")
     centroid = (points * strength[:, None]).sum(axis=0) / total
     points = np.vstack([points, centroid, centroid])
     direction = np.vstack([direction, [1.0, 0.0], [0.0, 1.0]])
     weights = np.concatenate([strength, [prior_weight * total] * 2])
-    p0 = least_squares_focus(points, direction, weights)
-    a, b = affine_fit(phase_aligned(amplitude, mask), mask)
-    pull = 1e-6 * float(np.sum(a * a))
-    lhs = a.T @ a + pull * np.eye(2)
-    return np.linalg.solve(lhs, -a.T @ b + pull * p0)
+    return least_squares_focus(points, direction, weights)
 
 
-def principal_axis(amplitude: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Axis of compression a: the principal axis of the periodic flow's deformation.
+def _downward(axis: np.ndarray) -> np.ndarray:
+    if axis[1] < 0 or (axis[1] == 0 and axis[0] < 0):
+        axis = -axis
+    return axis / np.hypot(axis[0], axis[1])
 
-    The eigenvector with the largest absolute eigenvalue of the symmetric
-    part of ``A`` in the affine model ``V = A x + b`` of the phase-aligned
-    motion (the direction of strongest strain, independent of the ROI's
-    shape); when that is degenerate, the principal eigenvector of
-    ``sum Re(C C^H)`` over the mask.  The sign is fixed so that a points
-    down the image (``a_y > 0``, or ``a_x > 0`` when horizontal); no
-    statistic depends on it.
+
+def squeeze_geometry(
+    amplitude: np.ndarray,
+    mask: np.ndarray,
+    *,
+    metric: np.ndarray | None = None,
+    closing_phase_rad: float | None = None,
+    min_strain_ratio: float = 1.5,
+    min_phase_agreement: float = 0.5,
+    prior_weight: float = 1e-3,
+    min_singular_share: float = 1e-3,
+) -> SqueezeGeometry:
+    """Centre p and axis a of a squeeze from the harmonic amplitude of its flow.
+
+    The in-phase field (:func:`phase_aligned`) is modelled as ``A x + b``
+    (:func:`affine_fit` in ``metric``).  Its sign is set to the closing
+    half-cycle: from ``closing_phase_rad`` when given (see
+    :func:`closing_phase`), otherwise by taking the larger of the two
+    principal strains as the compression.  a is the principal direction
+    whose strain is negative while closing.  p solves ``A p = -b`` (the
+    stagnation point) in the directions A fixes (squared singular value at
+    least ``min_singular_share`` of the largest); in a direction it does not
+    fix (a uniaxial squeeze, no bulge) p takes the least-squares focus of
+    the motion lines.
 
     Parameters
     ----------
     amplitude : ndarray, shape (rows, cols, 2), complex
-        Harmonic amplitude of the flow per pixel.
+        Harmonic amplitude of the flow per pixel (first harmonic).
     mask : ndarray, shape (rows, cols), bool
+    metric : ndarray, shape (rows, cols, 2, 2), optional
+        From :func:`structure_metric`; identity when None.
+    closing_phase_rad : float, optional
+        ``w t_c`` of the fastest closing, rad.
+    min_strain_ratio : float
+        Video only: the larger strain must exceed the smaller this many
+        times for the axis to be confident.
+    min_phase_agreement : float
+        With a stimulus phase: the smallest ``|cos|`` between it and the
+        video's motion phase for a confident axis.
+    prior_weight : float
+        Weight of the centroid in the focus of the motion lines.
+    min_singular_share : float
+        See above.
 
     Returns
     -------
-    ndarray, shape (2,)
-        Unit vector ``(ax, ay)``.
+    SqueezeGeometry
+
+    Raises
+    ------
+    InputError
+        On an empty mask or one without periodic motion.
     """
     if not np.any(mask):
-        raise InputError("principal_axis: the mask is empty")
-    a, _ = affine_fit(phase_aligned(amplitude, mask), mask)
-    values, vectors = np.linalg.eigh(0.5 * (a + a.T))
-    order = np.argsort(np.abs(values))
-    if np.abs(values[order[1]]) > 1.5 * np.abs(values[order[0]]):
-        axis = vectors[:, order[1]]
+        raise InputError("squeeze geometry: the mask is empty")
+    phi = global_phase(amplitude, mask)
+    field = np.real(amplitude * np.exp(-1j * phi))
+    if not np.any(np.hypot(field[mask][:, 0], field[mask][:, 1]) > 0):
+        raise InputError("squeeze geometry: no periodic motion inside the mask")
+    p0 = _motion_focus(amplitude, mask, prior_weight)
+    a_mat, b = affine_fit(field, mask, metric=metric)
+    values, vectors = np.linalg.eigh(0.5 * (a_mat + a_mat.T))  # ascending
+    agreement = None
+    if closing_phase_rad is not None:
+        c = math.cos(closing_phase_rad + phi)
+        agreement = abs(c)
+        sign = 1.0 if c >= 0 else -1.0
+        source = "stimulus phase"
     else:
-        c = amplitude[mask]
-        tensor = np.real(np.einsum("mi,mj->ij", c, np.conj(c)))
-        values, vectors = np.linalg.eigh(tensor)
-        if values[1] <= 0:
-            raise InputError("principal_axis: no periodic motion inside the mask")
-        axis = vectors[:, 1]
-    if axis[1] < 0 or (axis[1] == 0 and axis[0] < 0):
-        axis = -axis
-    return axis / np.hypot(axis[0], axis[1])
+        sign = 1.0 if abs(values[0]) >= abs(values[1]) else -1.0
+        source = "video (larger strain)"
+    # strains of the closing field: sign * values; a is the most negative one
+    closing = sign * values
+    k = int(np.argmin(closing))
+    along, across = float(closing[k]), float(closing[1 - k])
+    axis = _downward(vectors[:, k])
+    if closing_phase_rad is not None:
+        confident = agreement >= min_phase_agreement and along < 0 and across - along >= 0.5 * max(abs(along), abs(across))
+    else:
+        confident = abs(along) >= min_strain_ratio * abs(across)
+    center = _stagnation_point(a_mat, b, p0, min_singular_share)
+    return SqueezeGeometry(center, axis, bool(confident), source, along, across, agreement)
+
+
+def _stagnation_point(a_mat: np.ndarray, b: np.ndarray, fallback: np.ndarray, min_share: float) -> np.ndarray:
+    """Solution of ``A p = -b`` in the directions A fixes; ``fallback``'s components in the others.
+
+    In the singular basis ``A = U diag(s) V^T`` the component of p along
+    ``v_k`` is ``-u_k . b / s_k`` when ``s_k^2 >= min_share * s_max^2``.
+    """
+    u, sv, vt = np.linalg.svd(a_mat)
+    center = np.asarray(fallback, np.float64).copy()
+    for k in range(2):
+        if sv[k] > 0 and sv[k] ** 2 >= min_share * sv[0] ** 2:
+            center += vt[k] * (-(u[:, k] @ b) / sv[k] - vt[k] @ center)
+    return center
+
+
+def estimate_center(amplitude: np.ndarray, mask: np.ndarray, *, metric: np.ndarray | None = None) -> np.ndarray:
+    """Centre of compression p, ``(x, y)`` px: :attr:`SqueezeGeometry.center_xy` of :func:`squeeze_geometry`."""
+    return squeeze_geometry(amplitude, mask, metric=metric).center_xy
+
+
+def principal_axis(
+    amplitude: np.ndarray, mask: np.ndarray, *, metric: np.ndarray | None = None, closing_phase_rad: float | None = None
+) -> np.ndarray:
+    """Axis of compression a, unit ``(ax, ay)`` with ``a_y > 0``: :attr:`SqueezeGeometry.axis_xy`."""
+    return squeeze_geometry(amplitude, mask, metric=metric, closing_phase_rad=closing_phase_rad).axis_xy
+
+
+def _significant_hull(region: np.ndarray, energy: np.ndarray, keep_fraction: float) -> np.ndarray:
+    """Convex hull (filled) of the connected parts of ``region`` holding >= keep_fraction of the largest's energy.
+
+    A squeeze often shows as two lobes (the halves toward each jaw) with
+    still pixels at p between them; the hull joins them.
+    """
+    labels, count = ndimage.label(region)
+    if count == 0:
+        return region
+    sizes = ndimage.sum_labels(energy, labels, index=np.arange(1, count + 1))
+    keep = np.flatnonzero(sizes >= keep_fraction * sizes.max()) + 1
+    chosen = np.isin(labels, keep)
+    y, x = np.nonzero(chosen)
+    hull = cv2.convexHull(np.column_stack([x, y]).astype(np.int32))
+    out = np.zeros(region.shape, np.uint8)
+    cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool) | chosen
+
+
+def coherent_region(
+    amplitude: np.ndarray,
+    *,
+    min_snr: float = 10.0,
+    min_fraction: float = 0.05,
+    smooth_px: float = 2.0,
+    keep_fraction: float = 0.2,
+) -> np.ndarray:
+    """Pixels whose motion at the stimulus frequency is coherent and well above the noise.
+
+    The in-phase energy ``|Re(C exp(-i phi))|^2`` (phi: :func:`global_phase`
+    over the frame) holds the squeeze; the quadrature energy
+    ``|Im(C exp(-i phi))|^2`` holds noise only (every part of a squeeze
+    moves in phase), in the same frequency band, so it is a valid noise
+    reference even for the flow of a matched-filtered video.  After
+    Gaussian smoothing (``smooth_px``) a pixel qualifies when its in-phase
+    energy exceeds ``min_snr`` times the median quadrature energy and
+    ``min_fraction`` of the 99th percentile; the connected parts holding at
+    least ``keep_fraction`` of the largest part's energy are joined by their
+    convex hull.
+
+    Parameters
+    ----------
+    amplitude : ndarray, shape (rows, cols, 2), complex
+        First-harmonic amplitude of the flow, px/frame.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols), bool
+        All False when nothing is coherent.
+    """
+    c = np.asarray(amplitude)
+    rotated = c * np.exp(-1j * global_phase(c))
+    inphase = ndimage.gaussian_filter((np.real(rotated) ** 2).sum(axis=-1), smooth_px)
+    quadrature = ndimage.gaussian_filter((np.imag(rotated) ** 2).sum(axis=-1), smooth_px)
+    noise = float(np.median(quadrature))
+    top = float(np.percentile(inphase, 99))
+    if not top > 0:
+        return np.zeros(inphase.shape, bool)
+    region = (inphase > min_snr * noise) & (inphase > min_fraction * top)
+    return _significant_hull(region, inphase, keep_fraction)
 
 
 def periodic_region(
@@ -273,14 +544,16 @@ def periodic_region(
     min_snr: float = 4.0,
     min_fraction: float = 0.05,
     smooth_px: float = 2.0,
+    keep_fraction: float = 0.2,
 ) -> np.ndarray:
     """Pixels whose motion is periodic and well above the background.
 
     A pixel is periodic when, after spatial smoothing, its harmonic energy
     exceeds ``min_snr`` times what noise alone would put at the harmonics
     (``residual_energy * dof_ratio``) and ``min_fraction`` of the 99th
-    percentile of the harmonic energy.  The largest connected such region
-    (with holes filled) is returned.
+    percentile of the harmonic energy.  The connected parts holding at
+    least ``keep_fraction`` of the largest part's energy are joined by
+    their convex hull.
 
     Parameters
     ----------
@@ -290,7 +563,7 @@ def periodic_region(
     dof_ratio : float
         Number of harmonic regressors over the number of residual degrees of
         freedom: the share of noise energy a harmonic fit picks up.
-    min_snr, min_fraction, smooth_px : float
+    min_snr, min_fraction, smooth_px, keep_fraction : float
         Thresholds and the Gaussian smoothing sigma in px.
 
     Returns
@@ -304,12 +577,7 @@ def periodic_region(
     if top <= 0:
         return np.zeros(eh.shape, bool)
     periodic = (eh > min_snr * dof_ratio * er) & (eh > min_fraction * top)
-    labels, count = ndimage.label(periodic)
-    if count == 0:
-        return periodic
-    sizes = ndimage.sum_labels(eh, labels, index=np.arange(1, count + 1))
-    region = labels == (int(np.argmax(sizes)) + 1)
-    return ndimage.binary_fill_holes(region)
+    return _significant_hull(periodic, eh, keep_fraction)
 
 
 def mask_bounding_box(mask: np.ndarray) -> tuple[int, int, int, int]:

@@ -104,9 +104,16 @@ class AnalysisSettings:
     min_energy_per_gain2 : float
         ...and E / G^2 reaches this, px^2/frame^2.
     roi_min_snr : float
-        Automatic ROI: per-pixel harmonic energy over its noise share.
+        Automatic ROI when no motion is coherent (see ``roi_coherent_snr``):
+        per-pixel harmonic energy of the unfiltered flow over its noise share.
     roi_min_fraction : float
         Automatic ROI: share of the 99th percentile of harmonic energy.
+    roi_coherent_snr : float
+        Automatic ROI: in-phase over quadrature energy of the first
+        harmonic of the flow (see :func:`palpate.perception.geometry.coherent_region`).
+    geometry_window_px : float or None
+        Window of the structure tensor that weights the flow when p and a
+        are fitted, px; None: LK's ``sigma`` (default 8) for ``lk``, 4 otherwise.
     analysis_scale : float
         Analyse frames resized by this factor (area average), 1 = as given.
         The squeeze's flow is smooth over the window of the flow backend,
@@ -135,6 +142,8 @@ class AnalysisSettings:
     min_energy_per_gain2: float = field(default=1e-6, metadata={"ge": 0.0})
     roi_min_snr: float = field(default=4.0, metadata={"gt": 0.0})
     roi_min_fraction: float = field(default=0.05, metadata={"ge": 0.0, "lt": 1.0})
+    roi_coherent_snr: float = field(default=10.0, metadata={"gt": 0.0})
+    geometry_window_px: float | None = field(default=None, metadata={"gt": 0.0})
     analysis_scale: float = field(default=1.0, metadata={"gt": 0.0, "le": 1.0})
 
     def __post_init__(self) -> None:
@@ -174,6 +183,8 @@ class AnalysisResult:
     snr_noise_floor: float
     center_xy: np.ndarray
     axis_xy: np.ndarray
+    axis_confident: bool
+    axis_source: str
     roi: tuple[int, int, int, int]
     period_frames: float
     gain: float
@@ -212,6 +223,8 @@ class AnalysisResult:
             "snr_noise_floor": num(self.snr_noise_floor),
             "center_xy": [float(v) for v in self.center_xy],
             "axis_xy": [float(v) for v in self.axis_xy],
+            "axis_confident": bool(self.axis_confident),
+            "axis_source": self.axis_source,
             "roi_xywh": [int(v) for v in self.roi],
             "period_frames": float(self.period_frames),
             "gain": float(self.gain),
@@ -264,6 +277,7 @@ def analyze_video(
     center_xy: np.ndarray | None = None,
     axis_xy: np.ndarray | None = None,
     roi: tuple[int, int, int, int] | None = None,
+    stimulus_phase_rad: float | None = None,
 ) -> AnalysisResult:
     """Analyse a video of an object squeezed with period ``period_frames``.
 
@@ -280,13 +294,22 @@ def analyze_video(
         p (px) and a; automatic when None.
     roi : (x, y, w, h), optional
         Region in px; automatic when None.
+    stimulus_phase_rad : float, optional
+        Phase of the stimulus relative to the first frame: the jaw opening
+        at video frame k is ``offset + r cos(2 pi k / T - phase)`` (0 for
+        ``contact - A (1 - cos 2 pi k / T) / 2`` starting at frame 0; the
+        convention of the achieved-stimulus estimator).  It tells which
+        half-cycle closes the jaws, which fixes the automatic axis a even
+        when compression and bulge are equally strong; without it a is
+        taken from the video alone and ``axis_confident`` says whether that
+        was decidable.
 
     Returns
     -------
     AnalysisResult
     """
     if settings.analysis_scale < 1.0:
-        return _analyze_resized(video, period_frames, settings, gain, center_xy, axis_xy, roi)
+        return _analyze_resized(video, period_frames, settings, gain, center_xy, axis_xy, roi, stimulus_phase_rad)
     clock = time.perf_counter
     timings: dict[str, float] = {}
     start = clock()
@@ -329,15 +352,24 @@ def analyze_video(
     timings["detection"] = clock() - start
     start = clock()
 
+    amplitude = fit.amplitude(1)
+    detection_mask = None
     if roi is None:
-        region = geometry.periodic_region(
+        # where the unfiltered flow is periodic: decides ``periodic``; the ROI is where the motion is coherent
+        detection_mask = geometry.periodic_region(
             detection.harmonic,
             detection.residual,
             dof_ratio=detection.dof_ratio,
             min_snr=settings.roi_min_snr,
             min_fraction=settings.roi_min_fraction,
-        )
-        region &= confident
+        ) & confident
+        region = geometry.coherent_region(
+            amplitude, min_snr=settings.roi_coherent_snr, min_fraction=settings.roi_min_fraction
+        ) & confident
+        if region.sum() < 16:
+            region = detection_mask
+        if detection_mask.sum() < 16:
+            detection_mask = None
         if region.sum() < 16:
             notes.append("no periodic region found: ROI is the whole frame")
             roi = (0, 0, shape[1], shape[0])
@@ -351,31 +383,40 @@ def analyze_video(
         raise InputError(f"no pixel of the ROI {roi} has flow confidence >= {settings.min_confidence}")
 
     energy, snr = periodic_energy(fit, mask)
-    detection_energy = float(detection.harmonic[mask].mean())
-    detection_noise = float(detection.residual[mask].mean())
+    detected = mask if detection_mask is None else detection_mask
+    detection_energy = float(detection.harmonic[detected].mean())
+    detection_noise = float(detection.residual[detected].mean())
     detection_snr = detection_energy / detection_noise if detection_noise > 0 else math.inf
     periodic = (
         detection_snr >= max(settings.min_snr, settings.min_snr_over_floor * detection.dof_ratio)
         and energy / g**2 >= settings.min_energy_per_gain2
     )
-    amplitude = fit.amplitude(1)
-    if center_xy is None:
+    found = None
+    axis_confident, axis_source = axis_xy is not None, "given" if axis_xy is not None else "default (vertical)"
+    if (center_xy is None or axis_xy is None) and periodic:
+        closing = None if stimulus_phase_rad is None else geometry.closing_phase(stimulus_phase_rad, period)
         try:
-            center = geometry.estimate_center(amplitude, mask) if periodic else _roi_center(roi)
+            found = geometry.squeeze_geometry(
+                amplitude, mask, metric=_structure_metric(filtered, settings), closing_phase_rad=closing
+            )
         except InputError as exc:
-            notes.append(f"p not estimated ({exc}); ROI centre used")
-            center = _roi_center(roi)
-    else:
+            notes.append(f"p and a not estimated ({exc}); ROI centre and vertical axis used")
+    if center_xy is not None:
         center = np.asarray(center_xy, np.float64).reshape(2)
-    if axis_xy is None:
-        try:
-            axis = geometry.principal_axis(amplitude, mask) if periodic else np.array([0.0, 1.0])
-        except InputError as exc:
-            notes.append(f"a not estimated ({exc}); vertical axis used")
-            axis = np.array([0.0, 1.0])
     else:
+        center = found.center_xy if found is not None else _roi_center(roi)
+    if axis_xy is not None:
         axis = np.asarray(axis_xy, np.float64).reshape(2)
         axis = axis / max(float(np.hypot(*axis)), 1e-300)
+    elif found is not None:
+        axis, axis_confident, axis_source = found.axis_xy, found.axis_confident, found.axis_source
+        if not axis_confident:
+            notes.append(
+                f"axis a ambiguous: strain {found.strain_along:.3g} along vs {found.strain_across:.3g} across "
+                f"per frame ({axis_source}); give --axis or the stimulus phase"
+            )
+    else:
+        axis = np.array([0.0, 1.0])
     rx, ry, rw, rh = roi
     if not (rx <= center[0] <= rx + rw and ry <= center[1] <= ry + rh):
         notes.append("p lies outside the ROI: the periodic motion does not converge to a point inside it")
@@ -407,6 +448,8 @@ def analyze_video(
         snr_noise_floor=detection.dof_ratio,
         center_xy=center,
         axis_xy=axis,
+        axis_confident=bool(axis_confident),
+        axis_source=axis_source,
         roi=tuple(int(v) for v in roi),
         period_frames=period,
         gain=g,
@@ -440,6 +483,7 @@ def _analyze_resized(
     center_xy: np.ndarray | None,
     axis_xy: np.ndarray | None,
     roi: tuple[int, int, int, int] | None,
+    stimulus_phase_rad: float | None = None,
 ) -> AnalysisResult:
     """``analyze_video`` on frames resized by ``settings.analysis_scale``, scalars back in given px.
 
@@ -467,7 +511,7 @@ def _analyze_resized(
     axis = None if axis_xy is None else np.asarray(axis_xy, np.float64).reshape(2) * (sx, sy)
     result = analyze_video(
         small, period_frames, replace(settings, analysis_scale=1.0), gain=gain, center_xy=center, axis_xy=axis,
-        roi=region,
+        roi=region, stimulus_phase_rad=stimulus_phase_rad,
     )
     axis = result.axis_xy / (sx, sy)  # a direction on the resized grid, back to the given one
     result.axis_xy = axis / max(float(np.hypot(*axis)), 1e-300)
@@ -526,6 +570,14 @@ def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> 
         maps.harmonic = cv2.resize(maps.harmonic.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
         maps.residual = cv2.resize(maps.residual.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
     return maps
+
+
+def _structure_metric(filtered: np.ndarray, settings: AnalysisSettings) -> np.ndarray:
+    """Structure-tensor metric of the mean filtered frame, in the flow backend's window."""
+    window = settings.geometry_window_px
+    if window is None:
+        window = float(settings.flow_params.get("sigma", 8.0)) if settings.flow == "lk" else 4.0
+    return geometry.structure_metric(filtered.mean(axis=0), window)
 
 
 def _roi_center(roi: tuple[int, int, int, int]) -> np.ndarray:

@@ -69,17 +69,8 @@ from palpate.policy.window import (
 from palpate.sensing.base import FrameSource
 from palpate.sensing.errors import SourceError
 
-__all__ = [
-    "EXIT_CODES",
-    "StopRequest",
-    "graded_sigint",
-    "ProbeResult",
-    "WindowLoop",
-    "WindowOutcome",
-    "run_probe",
-    "amplitude_ceiling",
-    "press_ceiling",
-]
+__all__ = ["EXIT_CODES", "StopRequest", "graded_sigint", "ProbeResult", "run_probe", "WindowLoop", "WindowOutcome",
+           "amplitude_ceiling", "press_ceiling"]
 
 _log = logging.getLogger(__name__)
 

@@ -3,8 +3,10 @@
 Steps (seed 000, Sects. IV-V): optional trimming to whole cycles, optional
 temporal taper and CLAHE, the matched filter with gain G, dense flow,
 projection of the flow on the stimulus harmonics, the ROI (automatic: where
-the flow is periodic), p and a (automatic: the point the periodic flow
-converges to and its principal strain axis, see
+the unfiltered flow is periodic decides ``periodic``; the ROI is then where
+the first-harmonic motion is coherent), p and a (automatic: the point the
+in-phase flow converges to, and the principal strain axis that shortens
+while the jaws close, decided by the stimulus phase when given, see
 :mod:`palpate.perception.geometry`), the four decomposed fields, their
 per-frame and cycle-averaged statistics, nu, E and SNR.
 
@@ -160,7 +162,10 @@ class AnalysisResult:
     (the four components over the total, per-frame and cycle-averaged),
     ``abs_flow`` (mean ``|V|`` over ROI and frames, px/frame, amplified) and
     ``abs_flow_per_gain`` (divided by G), ``energy`` (E, px^2/frame^2) and
-    ``energy_per_gain2``, ``snr``, ``center_xy``, ``axis_xy``, ``roi``,
+    ``energy_per_gain2``, ``snr``, ``center_xy``, ``axis_xy``,
+    ``axis_confident`` (False when the automatic a could not tell the
+    compression from the bulge), ``axis_source`` (``given``, ``stimulus
+    phase``, ``video (larger strain)`` or ``default (vertical)``), ``roi``,
     ``period_frames``, ``gain``, ``frames_used``, ``periodic``, ``note``;
     ``timings`` gives the seconds spent per stage.  Points, ROI, flow
     magnitudes and energies are in px of the given frames; the arrays
@@ -352,24 +357,17 @@ def analyze_video(
     timings["detection"] = clock() - start
     start = clock()
 
+    given_roi = roi is not None
     amplitude = fit.amplitude(1)
-    detection_mask = None
-    if roi is None:
-        # where the unfiltered flow is periodic: decides ``periodic``; the ROI is where the motion is coherent
-        detection_mask = geometry.periodic_region(
+    if roi is None:  # first where the unfiltered flow is periodic: that decides ``periodic``
+        region = geometry.periodic_region(
             detection.harmonic,
             detection.residual,
             dof_ratio=detection.dof_ratio,
             min_snr=settings.roi_min_snr,
             min_fraction=settings.roi_min_fraction,
-        ) & confident
-        region = geometry.coherent_region(
-            amplitude, min_snr=settings.roi_coherent_snr, min_fraction=settings.roi_min_fraction
-        ) & confident
-        if region.sum() < 16:
-            region = detection_mask
-        if detection_mask.sum() < 16:
-            detection_mask = None
+        )
+        region &= confident
         if region.sum() < 16:
             notes.append("no periodic region found: ROI is the whole frame")
             roi = (0, 0, shape[1], shape[0])
@@ -382,15 +380,23 @@ def analyze_video(
     if not np.any(mask):
         raise InputError(f"no pixel of the ROI {roi} has flow confidence >= {settings.min_confidence}")
 
-    energy, snr = periodic_energy(fit, mask)
-    detected = mask if detection_mask is None else detection_mask
-    detection_energy = float(detection.harmonic[detected].mean())
-    detection_noise = float(detection.residual[detected].mean())
+    detection_energy = float(detection.harmonic[mask].mean())
+    detection_noise = float(detection.residual[mask].mean())
     detection_snr = detection_energy / detection_noise if detection_noise > 0 else math.inf
+    energy, _ = periodic_energy(fit, mask)
     periodic = (
         detection_snr >= max(settings.min_snr, settings.min_snr_over_floor * detection.dof_ratio)
         and energy / g**2 >= settings.min_energy_per_gain2
     )
+    if periodic and not given_roi:  # then the ROI is where that motion is coherent (the whole object and jaws)
+        coherent = geometry.coherent_region(
+            amplitude, min_snr=settings.roi_coherent_snr, min_fraction=settings.roi_min_fraction
+        ) & confident
+        if coherent.sum() >= 16:
+            mask = coherent
+            roi = geometry.mask_bounding_box(coherent)
+            notes = [n for n in notes if not n.startswith("no periodic region found")]
+    energy, snr = periodic_energy(fit, mask)
     found = None
     axis_confident, axis_source = axis_xy is not None, "given" if axis_xy is not None else "default (vertical)"
     if (center_xy is None or axis_xy is None) and periodic:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import logging
 from pathlib import Path
 
@@ -55,6 +56,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--axis", type=lambda t: _pair(t, "--axis"), metavar="DX,DY", help="axis a")
     parser.add_argument("--roi", type=_roi, metavar="x,y,w,h", help="region of interest, px")
     parser.add_argument(
+        "--stimulus-phase", type=float, metavar="RAD",
+        help="stimulus phase at the first frame: opening = offset + r cos(2 pi k/T - RAD) at frame k "
+        "(0 when frame 0 is the widest opening); tells which half-cycle closes the jaws, so the automatic "
+        "axis is decided even when bulge and compression are equally strong",
+    )
+    parser.add_argument(
         "--scale", type=float, default=1.0,
         help="resize frames by this factor (0..1] first; --center/--roi and the reported p/ROI stay in file px, "
         "flow magnitudes are in resized px/frame",
@@ -88,7 +95,12 @@ def run(args: argparse.Namespace) -> int:
         s = args.scale
         roi = (round(x * s), round(y * s), max(1, round(w * s)), max(1, round(h * s)))
     center = None if args.center is None else tuple(v * args.scale for v in args.center)
-    result = analyze_video(video, period, settings, gain=args.gain, center_xy=center, axis_xy=args.axis, roi=roi)
+    if args.stimulus_phase is not None and not math.isfinite(args.stimulus_phase):
+        raise ValueError(f"--stimulus-phase must be a finite number of rad, got {args.stimulus_phase}")
+    result = analyze_video(
+        video, period, settings, gain=args.gain, center_xy=center, axis_xy=args.axis, roi=roi,
+        stimulus_phase_rad=args.stimulus_phase,
+    )
     summary = result.summary()
     if args.scale != 1.0:  # points and ROI back in the file's pixels; flow stays in resized px/frame
         summary["center_xy"] = [v / args.scale for v in summary["center_xy"]]

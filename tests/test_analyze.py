@@ -144,7 +144,7 @@ def test_gain_scales_absolute_flow_and_summary_is_json_ready(f1_clip):
     summary = json.loads(json.dumps(g3.summary()))
     for key in ("nu", "normalized", "abs_flow_px_per_frame", "abs_flow_per_unit_gain_px_per_frame",
                 "energy_px2_per_frame2", "snr", "center_xy", "axis_xy", "roi_xywh", "period_frames",
-                "gain", "frames_used", "periodic"):
+                "gain", "frames_used", "periodic", "axis_confident", "axis_source"):
         assert key in summary
     assert set(summary["normalized"]) == {"par_p", "perp_p", "par_a", "perp_a"}
 
@@ -222,6 +222,7 @@ def test_cli_geometry_overrides_are_used(f1_clip, tmp_path, capsys):
     assert summary["roi_xywh"] == [x, y, w, h]
     assert summary["center_xy"] == pytest.approx([px, py])
     assert summary["axis_xy"] == pytest.approx([0.0, 1.0])
+    assert summary["axis_confident"] is True and summary["axis_source"] == "given"
     assert summary["flow_method"] == "dis"
     assert summary["nu"] == pytest.approx(_true_cycle_nu(f1_clip), abs=0.05)
 
@@ -253,3 +254,15 @@ def test_analysis_at_half_resolution_reports_in_the_given_pixels():
     fields = unit_fields(clip.mask.shape, clip.center_xy, clip.axis_xy)
     truth = cycle_averaged_statistics(fit_harmonics(clip.flow, PERIOD, 3), fields, clip.mask)["par_a"]
     assert given.nu == pytest.approx(truth, abs=0.03)
+
+
+def test_cli_stimulus_phase_decides_the_axis_of_a_cup(tmp_path, capsys):
+    """C1 ovalizes (bulge ~ compression): only the stimulus phase tells a from its perpendicular."""
+    clip = render_clip(get_object("C1"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=SIZE, tilt_deg=10.0)
+    path = tmp_path / "c1.avi"
+    _write_video(path, clip.video, 60.0)
+    assert main(["analyze", str(path), "--period-frames", str(PERIOD), "--json", "--stimulus-phase", "0"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["axis_confident"] is True and summary["axis_source"] == "stimulus phase"
+    assert _angle_deg(np.array(summary["axis_xy"]), clip.axis_xy) < 5.0
+    assert np.hypot(*(np.array(summary["center_xy"]) - clip.center_xy)) < 5.0

@@ -1,19 +1,29 @@
-"""Least-squares focus, centre p, axis a and the periodic ROI against known geometry."""
+"""Least-squares focus, centre p, axis a and the periodic ROI against known geometry (affine fields, rendered squeezes)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
+from palpate.mocks.render import render_clip
 from palpate.perception.errors import InputError
 from palpate.perception.geometry import (
+    closing_phase,
+    coherent_region,
     estimate_center,
     least_squares_focus,
     mask_bounding_box,
     periodic_region,
     principal_axis,
     roi_mask,
+    squeeze_geometry,
+    structure_metric,
 )
+from palpate.perception.pipeline import AnalysisSettings, analyze_video
+from palpate.perception.statistics import fit_harmonics
+from palpate.policy.catalogue import get_object
 
 
 def test_focus_of_lines_through_a_known_point(rng):
@@ -90,3 +100,118 @@ def test_roi_mask_checks_the_frame():
     assert mask.sum() == 20 and mask[3, 2] and not mask[2, 2]
     with pytest.raises(InputError, match="does not fit"):
         roi_mask((10, 20), (15, 0, 10, 5))
+
+
+# -- the sign of the squeeze: compression (negative strain while closing) vs bulge -----------------------
+
+
+def test_a_bulge_larger_than_the_compression_needs_the_stimulus_phase():
+    """A thin shell that ovalizes: across a it bulges 1.3x more than it shortens along a."""
+    center = np.array([40.0, 30.0])
+    closing = 0.9  # w t_c: the flow is Re(C exp(i w t)), so C = field * exp(-i w t_c) closes at t_c
+    amplitude, a = _squeeze_amplitude((60, 80), center, 20.0, 1.3)
+    amplitude = np.abs(amplitude) * np.sign(np.real(amplitude)) * np.exp(-1j * closing)
+    mask = np.zeros((60, 80), bool)
+    mask[8:52, 15:65] = True
+    alone = squeeze_geometry(amplitude, mask)
+    assert not alone.axis_confident  # the video alone takes the larger (bulge) strain: flagged
+    assert abs(np.dot(alone.axis_xy, a)) < 0.1
+    known = squeeze_geometry(amplitude, mask, closing_phase_rad=closing)
+    assert known.axis_confident and known.axis_source == "stimulus phase"
+    assert abs(np.dot(known.axis_xy, a)) == pytest.approx(1.0, abs=1e-9)
+    assert known.strain_along < 0 < known.strain_across
+    assert known.phase_agreement == pytest.approx(1.0)
+    np.testing.assert_allclose(known.center_xy, center, atol=1e-6)
+    # the opposite half-cycle given as closing picks the bulge direction: the phase really decides
+    wrong = squeeze_geometry(amplitude, mask, closing_phase_rad=closing + np.pi)
+    assert abs(np.dot(wrong.axis_xy, a)) < 0.1
+
+
+def test_closing_phase_follows_the_stimulus_convention():
+    """Truth flow of a rendered squeeze: at closing_phase(0, T) the object moves toward p along a."""
+    clip = render_clip(get_object("F1"), amplitude_mm=1.0, period_frames=10.0, n_frames=40, size=(64, 48),
+                       jitter_px=0.0, tilt_deg=15.0)
+    amplitude = fit_harmonics(clip.flow, 10.0, 1).amplitude(1)
+    field = np.real(amplitude * np.exp(1j * closing_phase(0.0, 10.0)))
+    y, x = np.nonzero(clip.mask)
+    s = (x - clip.center_xy[0]) * clip.axis_xy[0] + (y - clip.center_xy[1]) * clip.axis_xy[1]
+    toward = -np.sign(s) * (field[y, x] @ clip.axis_xy)  # > 0: toward p along a
+    assert np.sum(toward * np.abs(s)) > 0.95 * np.sum(np.abs(field[y, x] @ clip.axis_xy) * np.abs(s))
+    # a stimulus half a period later closes when this one opens
+    assert closing_phase(np.pi, 10.0) - closing_phase(0.0, 10.0) == pytest.approx(np.pi)
+
+
+def test_structure_metric_trusts_flow_only_across_an_edge():
+    image = np.zeros((40, 40))
+    image[:, 20:] = 100.0  # a vertical edge: x-gradients only
+    metric = structure_metric(image, 3.0)
+    m = metric[20, 20]
+    assert m[0, 0] == pytest.approx(1.0) and abs(m[1, 1]) < 1e-9 and abs(m[0, 1]) < 1e-9
+    assert np.all(metric[:, :5] == 0)  # flat: no trust at all
+
+
+def test_coherent_region_joins_both_halves_of_a_squeeze_and_ignores_noise(rng):
+    rows, cols = 60, 80
+    noise = (rng.normal(0, 1e-3, (rows, cols, 2)) + 1j * rng.normal(0, 1e-3, (rows, cols, 2)))
+    amplitude, _ = _squeeze_amplitude((rows, cols), (40.0, 30.0), 0.0, 0.0)
+    support = np.zeros((rows, cols), bool)
+    support[12:48, 20:60] = True
+    region = coherent_region(np.where(support[..., None], amplitude, 0) + noise)
+    x, y, w, h = mask_bounding_box(region)
+    assert abs(x - 20) <= 5 and abs(y - 12) <= 5 and abs(w - 40) <= 10 and abs(h - 36) <= 10  # smoothing: 2 px
+    assert region[30, 40]  # p itself, where the motion vanishes, is inside
+    assert not coherent_region(noise).any()
+
+
+# -- automatic geometry on rendered squeezes (ground truth p, a) -----------------------------------------
+
+_PERIOD = 12.5
+_CASES = {  # object, amplitude mm (C1: compression and bulge nearly equal)
+    "F1": ("F1", 1.0),
+    "F2": ("F2", 1.0),
+    "C1": ("C1", 1.0),
+}
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    cache = {}
+
+    def get(case, tilt):
+        if (case, tilt) not in cache:
+            name, amplitude = _CASES[case]
+            cache[case, tilt] = render_clip(get_object(name), amplitude_mm=amplitude, period_frames=_PERIOD,
+                                            n_frames=100, size=(128, 96), tilt_deg=tilt)
+        return cache[case, tilt]
+
+    return get
+
+
+def _angle_deg(a, b):
+    return math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+@pytest.mark.parametrize("tilt", [0.0, 10.0, -20.0])
+@pytest.mark.parametrize("case", ["F1", "F2", "C1"])
+def test_automatic_p_and_a_with_the_stimulus_phase(rendered, case, tilt):
+    clip = rendered(case, tilt)
+    result = analyze_video(clip.video, _PERIOD, AnalysisSettings(), stimulus_phase_rad=0.0)
+    assert result.periodic
+    assert np.hypot(*(result.center_xy - clip.center_xy)) < 5.0
+    assert _angle_deg(result.axis_xy, clip.axis_xy) < 5.0
+    assert result.axis_confident and result.axis_source == "stimulus phase"
+
+
+@pytest.mark.parametrize("tilt", [0.0, 10.0, -20.0])
+@pytest.mark.parametrize("case", ["F1", "F2", "C1"])
+def test_automatic_p_and_a_from_the_video_alone(rendered, case, tilt):
+    clip = rendered(case, tilt)
+    result = analyze_video(clip.video, _PERIOD, AnalysisSettings())
+    assert np.hypot(*(result.center_xy - clip.center_xy)) < 5.0
+    summary = result.summary()
+    if case == "C1":  # bulge ~ compression: the video alone cannot tell a from its perpendicular
+        assert summary["axis_confident"] is False
+        assert "axis a ambiguous" in summary["note"]
+    else:
+        assert summary["axis_confident"] is True
+        assert _angle_deg(result.axis_xy, clip.axis_xy) < 5.0

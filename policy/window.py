@@ -338,6 +338,22 @@ class WindowAnalysis:
         return out
 
 
+def _video_phase(rec: WindowRecording, achieved: StimulusEstimate) -> float | None:
+    """The achieved squeeze's phase referred to the window's first video frame, rad.
+
+    The estimate's model is ``offset + r cos(2 pi (t - t0) / T - phase)`` with
+    ``t0`` the first command's time; perception's convention is the opening
+    at frame k as ``offset + r cos(2 pi k / T_frames - phase_video)``, so
+    ``phase_video = phase - 2 pi (t_frame0 - t0) / T``.  It tells
+    perception which half-cycle closes the jaws, so the axis of compression
+    is found even where the bulge is as large as the compression.
+    """
+    if not rec.frame_t or not rec.trace:
+        return None
+    t0 = float(rec.trace[0][0])
+    return achieved.phase_rad - 2.0 * math.pi * (float(rec.frame_t[0]) - t0) / achieved.period_s
+
+
 def analyze_window(
     rec: WindowRecording,
     gain: float,
@@ -377,7 +393,8 @@ def analyze_window(
     video = np.stack(rec.frames).astype(np.float32)
     whole = int(math.floor(rec.cycles * period_frames + 1e-6))
     video = video[: max(whole, 1)]
-    result = analyze_video(video, period_frames, settings, gain=gain, **(geometry or {}))
+    phase = _video_phase(rec, achieved) if achieved is not None else None
+    result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase, **(geometry or {}))
     low, high = GREY_RANGE
     filtered = result.filtered
     clip = float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0

@@ -37,9 +37,12 @@ def to_grey_float(image: np.ndarray, *, source: str = "video") -> tuple[np.ndarr
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     if img.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        img = cv2.cvtColor(img, code)
-        notes.append("colour frames converted to grey")
+        if img.shape[2] >= 3 and np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 0], img[..., 2]):
+            img = img[..., 0]  # grey stored in three equal channels (e.g. FFV1 as OpenCV decodes it): nothing to say
+        else:
+            code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+            img = cv2.cvtColor(img, code)
+            notes.append("colour frames converted to grey")
     if img.ndim != 2:
         raise SourceError(f"{source}: frames of shape {image.shape} are not images")
     if img.dtype == np.uint16:

@@ -34,6 +34,15 @@ def test_colour_video_is_read_as_grey_with_a_note(tmp_path, caplog):
     assert sum("converted to grey" in r.message for r in caplog.records) == 1
 
 
+def test_grey_stored_in_three_equal_channels_is_taken_as_is_without_a_note(rng):
+    grey = rng.integers(0, 256, (24, 32), dtype=np.uint8)
+    image, notes = to_grey_float(np.dstack([grey, grey, grey]))
+    assert notes == []
+    np.testing.assert_array_equal(image, grey.astype(np.float32))
+    _, colour_notes = to_grey_float(np.dstack([grey, grey, 255 - grey]))
+    assert colour_notes == ["colour frames converted to grey"]
+
+
 def test_fps_override_scale_and_frame_limit(tmp_path):
     path = tmp_path / "g.avi"
     _write(path, [np.full((24, 32, 3), i * 20, np.uint8) for i in range(8)])

@@ -68,3 +68,10 @@ probe:
 
 decision:
   lift_effort: 10.0          # percent of the gripper's maximum force
+
+analysis:                    # palpate.perception.pipeline.AnalysisSettings
+  flow: lk
+  n_harmonics: 2             # the raised cosine lives at the fundamental (and a little at 2/T) ...
+  filter:
+    max_harmonic: 2          # ... so aliased mains flicker at higher harmonics is not amplified
+  analysis_scale: 0.5        # 640x480 analysed at 320x240: about 4x faster (bench/bench_analyze.py), nu within 0.01

@@ -42,6 +42,13 @@ COMMANDS = {
     "classify": "cmd_classify",
     "tactile": "cmd_tactile",
     "view": "cmd_view",
+    "calibrate": "cmd_calibrate",
+    "jog": "cmd_jog",
+    "cameras": "cmd_cameras",
+    "config": "cmd_config",
+    "report": "cmd_report",
+    "replay": "cmd_replay",
+    "rosbag": "cmd_rosbag",
 }
 
 

@@ -23,8 +23,12 @@ Two layers, after LeRobot and pymeasure:
   a servo that stops on its own within the timeout.  An expiry while the
   driver lives is the named fault ``bus_watchdog_expired``.
 
-Units: opening in mm (larger is more open), effort in mA of motor current
-(positive squeezes), time from the injected clock.
+Units: opening in mm (larger is more open) through the config's tick <-> mm
+map (linear, or monotone through measured points:
+:class:`~palpate.actuators.jaw_map.JawMap`), effort in mA of motor current
+(positive squeezes) or, with ``effort_n_per_ma``, in N
+(:attr:`DynamixelGripper.effort_unit` and every state say which), time from
+the injected clock.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ from palpate.actuators.base import (
     LimitError,
     MonotonicClock,
 )
-from palpate.actuators.dynamixel_config import SDK_BAUD_RATES, DynamixelConfig, TickConversion
+from palpate.actuators.dynamixel_config import SDK_BAUD_RATES, DynamixelConfig
 from palpate.config import ConfigError
 from palpate.drivers import BuildContext
 from palpate.actuators.dynamixel_tables import (
@@ -436,6 +440,13 @@ class DynamixelGripper(LifecycleActuator):
     servos with a latched hardware error (at most ``reboot_timeout_s`` per
     servo; :meth:`reboot` reboots on request).
 
+    For calibration (``palpate calibrate``): :meth:`read_ticks` reads raw
+    Present Position (torque off too), :meth:`torque_off` frees the jaws
+    from CONNECTED, and :meth:`set_goal_current_ma` lowers Goal Current
+    (never above the configured cap).  Opening goes through the config's map
+    (:meth:`DynamixelConfig.conversion`), effort through its effort
+    calibration (:attr:`effort_unit` is ``"N"`` once calibrated, else ``"mA"``).
+
     Bus Watchdog: ``enable`` first clears one left expired by an earlier
     session (logged: that host went silent), then turns torque on and arms
     it with ``bus_watchdog_s``; a keepalive thread feeds it while the bus is
@@ -447,11 +458,13 @@ class DynamixelGripper(LifecycleActuator):
     it, with a warning.
     """
 
+    #: the unit of an uncalibrated gripper; an instance reports its config's (``"N"`` once calibrated)
     effort_unit = "mA"
 
     def __init__(self, config: DynamixelConfig, clock: Clock, bus: DynamixelBus | None = None) -> None:
         super().__init__()
         self.config = config
+        self.effort_unit = config.effort_unit
         self.name = config.name
         self.clock = clock
         self.bus = bus or DynamixelBus(config.port, config.baud, retries=config.retries)
@@ -514,7 +527,8 @@ class DynamixelGripper(LifecycleActuator):
             model="+".join(names),
             firmware=",".join(str(self.firmware[i]) for i in self.ids),
             extra={"port": self.config.port, "baud": str(self.config.baud), "ids": ",".join(map(str, self.ids)),
-                   "bus_watchdog": self._watchdog_summary()},
+                   "bus_watchdog": self._watchdog_summary(), "opening_map": self._map_summary(),
+                   "effort": self._effort_summary()},
         )
 
     def _watchdog_summary(self) -> str:
@@ -526,6 +540,21 @@ class DynamixelGripper(LifecycleActuator):
         if missing:
             return f"{timeout}, absent on ID {','.join(map(str, missing))}"
         return timeout
+
+    def _map_summary(self) -> str:
+        """The tick <-> mm map in words, for the device record."""
+        describe = getattr(self.conversion, "describe", None)
+        if describe is not None:
+            return str(describe())
+        return f"linear, {self.conversion.mm_per_tick:.5g} mm/tick"  # type: ignore[attr-defined]
+
+    def _effort_summary(self) -> str:
+        """The effort unit in force and where it comes from, for the device record."""
+        cfg = self.config
+        if cfg.effort_n_per_ma is None:
+            return "mA of motor current (not calibrated to N)"
+        when = f", calibrated {cfg.calibration.date}" if cfg.calibration is not None else ""
+        return f"N = {cfg.effort_offset_n:g} + {cfg.effort_n_per_ma:.6g} N/mA x current{when}"
 
     def _identify(self, dxl_id: int) -> None:
         """Ping, read the model number at address 0 and the firmware; choose the table."""
@@ -717,7 +746,46 @@ class DynamixelGripper(LifecycleActuator):
         opening = sum(self.conversion.to_mm(p) for p in positions.values()) / len(positions)
         effort = sum(self.specs[i].current_to_ma(c) for i, c in currents.items()) / len(currents)
         squeeze_ma = effort * self.conversion.closing_sign + 0.0  # + 0.0: no negative zero
-        return ActuatorState(t=t, opening_mm=opening, effort=squeeze_ma, effort_unit="mA")
+        return ActuatorState(t=t, opening_mm=opening, effort=self.config.effort_from_ma(squeeze_ma),
+                             effort_unit=self.effort_unit)
+
+    def read_ticks(self) -> dict[int, int]:
+        """Present Position of every servo in raw ticks (calibration); allowed with torque off (CONNECTED).
+
+        Raises
+        ------
+        LifecycleError
+            Outside CONNECTED and ENABLED.
+        """
+        self._require(Lifecycle.CONNECTED, Lifecycle.ENABLED, action="read ticks")
+        return self._sync_read_item("Present Position")
+
+    def set_goal_current_ma(self, current_ma: float) -> float:
+        """Write Goal Current (current-based position mode) to every servo; returns the mA written.
+
+        Lower than the configured cap (``goal_current_ma``, or
+        ``current_limit_ma``) is allowed, higher is not: the cap is what the
+        rig's ``limits.max_effort`` was checked against.
+
+        Raises
+        ------
+        LimitError
+            Above the configured cap, not positive, or not in operating mode 5.
+        LifecycleError
+            Outside CONNECTED and ENABLED.
+        """
+        self._require(Lifecycle.CONNECTED, Lifecycle.ENABLED, action="set goal current")
+        cap = self.config.goal_current_ma or self.config.current_limit_ma
+        if self.config.operating_mode != 5:
+            raise LimitError(f"{self.name}: Goal Current needs operating_mode 5 (current-based position)")
+        if not (math.isfinite(current_ma) and 0 < current_ma <= cap):
+            raise LimitError(f"{self.name}: goal current {current_ma:g} mA outside (0, {cap:g}] mA (the configured cap)")
+        written = 0.0
+        for dxl_id in self.ids:
+            raw = max(1, self.specs[dxl_id].ma_to_current(current_ma))
+            self._write_item(dxl_id, "Goal Current", raw)
+            written = self.specs[dxl_id].current_to_ma(raw)
+        return written
 
     def _read_status_bytes(self) -> tuple[dict[int, int], dict[int, int]]:
         """(Hardware Error Status, Bus Watchdog) raw values per ID; one sync read when every servo has both.
@@ -789,6 +857,18 @@ class DynamixelGripper(LifecycleActuator):
             first = failures[0]
             message = f"{self.name}: could not turn torque off on {len(failures)} servo(s), torque may still be on: {first}"
             raise type(first)(message) if not isinstance(first, DeviceFaultError) else DeviceFaultError(message, first.faults)
+
+    def torque_off(self) -> None:
+        """Torque off on every servo, from CONNECTED too (jaws free to move by hand); ENABLED -> CONNECTED.
+
+        A freshly connected servo may still have torque on from an earlier
+        program: ``disable`` (a no-op in CONNECTED) would not touch it.
+        """
+        self._require(Lifecycle.CONNECTED, Lifecycle.ENABLED, action="torque off")
+        if self.lifecycle is Lifecycle.ENABLED:
+            self.disable()
+            return
+        self._torque_off_all(quiet=False)
 
     def torque_enabled(self) -> dict[int, bool]:
         """Torque Enable of every servo as read back from the device (allowed in ERROR: a diagnosis)."""

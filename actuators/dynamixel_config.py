@@ -6,20 +6,28 @@ imports ``dynamixel_sdk`` or ``serial``: they are imported when the driver
 is built (:func:`palpate.actuators.dynamixel.build_driver`), and a missing
 SDK is then reported as ``pip install palpate[dynamixel]``.
 
-Units: opening in mm (larger is more open), current in mA, time in s.
+Units: opening in mm (larger is more open), current in mA, time in s;
+effort in mA of motor current, or in N once ``effort_n_per_ma`` calibrates it
+(:attr:`DynamixelConfig.effort_unit` says which).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from palpate.actuators.jaw_map import JawMap, OpeningMap, map_problem
 from palpate.actuators.limits import EffortCap
-from palpate.config import Validated
+from palpate.config import FieldError, Validated
 from palpate.drivers import DriverSpec
 
-__all__ = ["SDK_BAUD_RATES", "WATCHDOG_UNIT_S", "WATCHDOG_MAX_S", "DynamixelConfig", "TickConversion", "DRIVER"]
+__all__ = ["SDK_BAUD_RATES", "WATCHDOG_UNIT_S", "WATCHDOG_MAX_S", "DEVICE_EFFORT_UNIT", "CalibrationRecord",
+           "DynamixelConfig", "TickConversion", "DRIVER"]
+
+#: the unit of the servo's own effort reading (Present Current, converted by the model's mA per unit)
+DEVICE_EFFORT_UNIT = "mA"
 
 #: the Bus Watchdog's time unit and longest timeout in s (1..127 units of 20 ms; the same numbers as
 #: palpate.actuators.dynamixel_tables, repeated here so that this module stays free of the driver)
@@ -36,12 +44,60 @@ SDK_BAUD_RATES = (
 
 
 @dataclass(frozen=True)
+class CalibrationRecord(Validated):
+    """What ``palpate calibrate`` measured, kept in the calibrated rig file (the driver does not use it).
+
+    Attributes
+    ----------
+    date : str
+        When, ISO 8601 in UTC (``2026-12-19T21:40:00Z``).
+    source : str
+        The rig file that was calibrated.
+    servo : str
+        Model and firmware of the servo(s) measured.
+    closed_stop : str
+        How the closed stop was found: ``"hand"`` (torque off, jaws moved by
+        hand) or ``"auto"`` (closed under a low current until they stalled).
+    points : tuple of (ticks, mm)
+        The measured points of the opening map (stops included).
+    reference : str or None
+        The effort reference, in words (``"spring 2.5 N/mm"``, ``"weight 0.5 kg"``,
+        ``"force gauge"``); None when effort was not calibrated.
+    effort_points : tuple of (mA, N)
+        Measured squeezing current and reference force of each effort point.
+    effort_rms_n : float or None
+        Root mean square residual of the effort fit, N.
+    """
+
+    date: str
+    source: str = ""
+    servo: str = ""
+    closed_stop: Literal["hand", "auto"] = "hand"
+    points: tuple[tuple[float, float], ...] = ()
+    reference: str | None = None
+    effort_points: tuple[tuple[float, float], ...] = ()
+    effort_rms_n: float | None = field(default=None, metadata={"ge": 0})
+
+
+@dataclass(frozen=True)
 class DynamixelConfig(Validated):
     """Settings of one Dynamixel gripper (the ``actuator.dynamixel`` rig section).
 
-    The jaw calibration is either two points (``ticks_closed`` at
-    ``closed_mm`` and ``ticks_open`` at ``open_mm``) or a line
-    (``opening = offset_mm + mm_per_tick * ticks``).  The opening window
+    The jaw calibration is two points (``ticks_closed`` at ``closed_mm``
+    and ``ticks_open`` at ``open_mm``), a line (``opening = offset_mm +
+    mm_per_tick * ticks``) -- both linear -- or ``opening_map``, several
+    measured ``[ticks, mm]`` points (strictly monotone) interpolated
+    monotonically both ways (``opening_map_interpolation``: ``pchip``, the
+    default, or ``linear``; see :class:`~palpate.actuators.jaw_map.JawMap`),
+    as ``palpate calibrate`` writes it for a linkage that is not linear.
+
+    Effort: the driver reports motor current in mA, unless
+    ``effort_n_per_ma`` calibrates it against a reference force: then
+    ``effort_N = effort_offset_n + effort_n_per_ma * current_mA`` and the
+    effort unit (of the state, the effort cap, and so of the rig's limits,
+    thresholds and lifting effort) is N (:attr:`effort_unit`).
+    ``calibration`` is the record of what ``palpate calibrate`` measured
+    (date, points, reference); the driver does not use it.  The opening window
     (min, max in mm) becomes the servos' Min/Max Position Limit and is also
     enforced in software: a command outside it raises ``LimitError``.
 
@@ -83,6 +139,11 @@ class DynamixelConfig(Validated):
     reboot_timeout_s: float = field(default=1.0, metadata={"gt": 0, "le": 30})
     bus_watchdog_s: float | None = field(default=1.0, metadata={"ge": WATCHDOG_UNIT_S, "le": WATCHDOG_MAX_S})
     watchdog_keepalive: bool = True
+    opening_map: tuple[tuple[float, float], ...] | None = None  # [[ticks, mm], ...], strictly monotone
+    opening_map_interpolation: Literal["pchip", "linear"] = "pchip"
+    effort_n_per_ma: float | None = field(default=None, metadata={"gt": 0})
+    effort_offset_n: float = 0.0
+    calibration: CalibrationRecord | None = None
     name: str = "dynamixel"
 
     def __post_init__(self) -> None:
@@ -99,6 +160,8 @@ class DynamixelConfig(Validated):
             raise ValueError(f"opening_window_mm must be (min, max) with min < max, got {self.opening_window_mm}")
         if self.goal_current_ma is not None and self.goal_current_ma > self.current_limit_ma:
             raise ValueError("goal_current_ma must not exceed current_limit_ma")
+        if self.effort_n_per_ma is None and self.effort_offset_n != 0.0:
+            raise FieldError("effort_offset_n", "needs effort_n_per_ma (the offset belongs to an effort calibration)")
         self.conversion()  # validates the calibration
 
     @property
@@ -131,26 +194,57 @@ class DynamixelConfig(Validated):
             )
 
     @property
+    def effort_unit(self) -> str:
+        """The unit the driver reports effort in: ``"N"`` with ``effort_n_per_ma``, else ``"mA"``."""
+        return DEVICE_EFFORT_UNIT if self.effort_n_per_ma is None else "N"
+
+    def effort_from_ma(self, current_ma: float) -> float:
+        """An effort in :attr:`effort_unit` from a squeezing current in mA."""
+        if self.effort_n_per_ma is None:
+            return current_ma
+        return self.effort_offset_n + self.effort_n_per_ma * current_ma
+
+    def effort_to_ma(self, effort: float) -> float:
+        """The squeezing current in mA of an effort in :attr:`effort_unit` (inverse of :meth:`effort_from_ma`)."""
+        if self.effort_n_per_ma is None:
+            return effort
+        return (effort - self.effort_offset_n) / self.effort_n_per_ma
+
+    @property
     def effort_cap(self) -> EffortCap:
-        """The current the servo holds the squeeze to, in mA (the driver's ``effort_unit``).
+        """The effort the servo holds the squeeze to, in :attr:`effort_unit` (mA, or N once calibrated).
 
         In current-based position mode (5) that is Goal Current
         (``goal_current_ma``, or ``current_limit_ma`` when unset, as the driver
-        writes it); position mode (3) does not limit the current, so there is
-        no cap.
+        writes it), converted by the effort calibration when there is one;
+        position mode (3) does not limit the current, so there is no cap.
         """
+        unit = self.effort_unit
+        via = "" if self.effort_n_per_ma is None else " (in N through effort_n_per_ma)"
         if self.operating_mode == 5:
             if self.goal_current_ma is not None:
-                return EffortCap(self.goal_current_ma, "mA", "goal_current_ma",
-                                 "Goal Current in current-based position mode")
-            return EffortCap(self.current_limit_ma, "mA", "current_limit_ma",
-                             "Goal Current (= Current Limit) in current-based position mode")
-        return EffortCap(None, "mA", "operating_mode", "position control mode (3) does not limit the current")
+                return EffortCap(self.effort_from_ma(self.goal_current_ma), unit, "goal_current_ma",
+                                 f"Goal Current in current-based position mode{via}")
+            return EffortCap(self.effort_from_ma(self.current_limit_ma), unit, "current_limit_ma",
+                             f"Goal Current (= Current Limit) in current-based position mode{via}")
+        return EffortCap(None, unit, "operating_mode", "position control mode (3) does not limit the current")
 
-    def conversion(self) -> TickConversion:
-        """The tick <-> mm conversion this config describes."""
+    def conversion(self) -> OpeningMap:
+        """The tick <-> mm map this config describes (:class:`TickConversion` or :class:`JawMap`)."""
+        return self._opening_map
+
+    @functools.cached_property
+    def _opening_map(self) -> OpeningMap:
         two_point = (self.ticks_closed, self.ticks_open, self.open_mm)
         line = (self.mm_per_tick, self.offset_mm)
+        if self.opening_map is not None:
+            if any(v is not None for v in two_point + line):
+                raise FieldError("opening_map", "give opening_map alone, without ticks_closed, ticks_open, open_mm, "
+                                 "mm_per_tick or offset_mm")
+            problem = map_problem(self.opening_map)
+            if problem is not None:
+                raise FieldError("opening_map", problem)
+            return JawMap(self.opening_map, self.opening_map_interpolation)
         if all(v is not None for v in two_point) and all(v is None for v in line):
             if self.ticks_closed == self.ticks_open or self.open_mm == self.closed_mm:  # type: ignore[comparison-overlap]
                 raise ValueError("ticks_closed/ticks_open and closed_mm/open_mm must differ")
@@ -160,7 +254,8 @@ class DynamixelConfig(Validated):
             if self.mm_per_tick == 0:
                 raise ValueError("mm_per_tick must not be 0")
             return TickConversion(self.mm_per_tick, self.offset_mm)  # type: ignore[arg-type]
-        raise ValueError("give either ticks_closed, ticks_open and open_mm, or mm_per_tick and offset_mm")
+        raise ValueError("give either ticks_closed, ticks_open and open_mm, or mm_per_tick and offset_mm, "
+                         "or opening_map")
 
 
 @dataclass(frozen=True)

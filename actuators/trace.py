@@ -14,9 +14,20 @@ and what it measured as a :class:`Trace`.  Columns, one value per row:
 
 Times are on the clock of whoever records the trace (the rig clock in the
 loop, seconds from the start of the stream in the streamer).  A trace is
-saved in an ``.npz`` one array per column (:meth:`Trace.to_arrays`, keys
-``trace.t_s``, ``trace.commanded_mm``, ...) and read back by name
-(:meth:`Trace.from_arrays`).
+saved as a CSV table (:meth:`Trace.to_csv`, read back by
+:meth:`Trace.from_csv`): two ``#`` comment lines (what it is, and the unit
+of every column, the effort's being the device's), then a header row of the
+column names and one row per setpoint, numbers written so they read back
+exactly, ``nan`` where unknown::
+
+    # palpate actuator trace: one row per setpoint
+    # units: t_s=s, commanded_mm=mm, state_t_s=s, opening_mm=mm, effort=mA
+    t_s,commanded_mm,state_t_s,opening_mm,effort
+    0.0,42.0,0.0021,41.98,12.0
+
+Older runs saved it in an ``.npz`` one array per column
+(:meth:`Trace.to_arrays`, keys ``trace.t_s``, ``trace.commanded_mm``, ...),
+read back by name (:meth:`Trace.from_arrays`).
 """
 
 from __future__ import annotations
@@ -27,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["TraceRow", "Trace", "TRACE_COLUMNS"]
+__all__ = ["TraceRow", "Trace", "TRACE_COLUMNS", "TRACE_UNITS", "CSV_TITLE"]
 
 
 class TraceRow(NamedTuple):
@@ -42,6 +53,12 @@ class TraceRow(NamedTuple):
 
 #: column names, in row order
 TRACE_COLUMNS: tuple[str, ...] = TraceRow._fields
+#: unit of each column; the effort's is the device's (given when the table is written)
+TRACE_UNITS: dict[str, str] = {"t_s": "s", "commanded_mm": "mm", "state_t_s": "s", "opening_mm": "mm",
+                               "effort": "device unit"}
+#: first line of a trace table
+CSV_TITLE = "# palpate actuator trace: one row per setpoint"
+_UNITS_PREFIX = "# units: "
 
 
 def _number(value: float | None) -> float:
@@ -136,6 +153,61 @@ class Trace:
         """
         columns = [np.asarray(arrays[f"{prefix}.{name}"], dtype=float).ravel() for name in TRACE_COLUMNS]
         return cls(zip(*columns))
+
+    def to_csv(self, effort_unit: str = TRACE_UNITS["effort"]) -> str:
+        """The trace as a CSV table with named columns and their units (format in the module docstring).
+
+        Parameters
+        ----------
+        effort_unit : str
+            The device's effort unit (``N``, ``mA``, ``%``), written in the units line.
+        """
+        units = dict(TRACE_UNITS, effort=effort_unit.replace(",", ";").strip() or TRACE_UNITS["effort"])
+        lines = [CSV_TITLE, _UNITS_PREFIX + ", ".join(f"{name}={units[name]}" for name in TRACE_COLUMNS),
+                 ",".join(TRACE_COLUMNS)]
+        lines += [",".join(repr(float(v)) for v in row) for row in self._rows]
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_csv(cls, text: str, *, source: str = "trace") -> tuple[Trace, dict[str, str]]:
+        """The trace and the column units of a table written by :meth:`to_csv`.
+
+        Columns are found by name in the header row, so a table with its
+        columns reordered, or with more columns, reads the same.
+
+        Raises
+        ------
+        ValueError
+            A missing column or a cell that is not a number (naming ``source`` and the line).
+        """
+        units: dict[str, str] = {}
+        header: list[str] | None = None
+        columns: list[int] = []
+        rows = []
+        for number, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            if line.startswith("#"):
+                if line.startswith(_UNITS_PREFIX):
+                    for item in line[len(_UNITS_PREFIX):].split(","):
+                        name, _, unit = item.strip().partition("=")
+                        units[name.strip()] = unit.strip()
+                continue
+            cells = [c.strip() for c in line.split(",")]
+            if header is None:
+                header = cells
+                missing = [name for name in TRACE_COLUMNS if name not in header]
+                if missing:
+                    raise ValueError(f"{source}:{number}: trace table lacks column(s) {', '.join(missing)}")
+                columns = [header.index(name) for name in TRACE_COLUMNS]
+                continue
+            try:
+                rows.append([float(cells[i]) for i in columns])
+            except (ValueError, IndexError):
+                raise ValueError(f"{source}:{number}: not a row of {len(header)} numbers: {line[:60]!r}") from None
+        if header is None:
+            raise ValueError(f"{source}: no header row (expected {','.join(TRACE_COLUMNS)})")
+        return cls(rows), {name: units.get(name, TRACE_UNITS[name]) for name in TRACE_COLUMNS}
 
     @classmethod
     def concatenate(cls, traces: Iterable[Trace]) -> Trace:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 SCRIPTS = ["bench_filter.py", "bench_flow.py", "bench_analyze.py", "bench_window.py", "bench_batch.py",
-           "bench_streaming.py"]
+           "bench_streaming.py", "bench_jaw_map.py", "bench_flicker.py"]
 
 
 def main() -> int:

@@ -7,6 +7,12 @@ waits on the clock for the next due frame (so on a
 :class:`~palpate.mocks.clock.SimulatedClock` it advances the simulation),
 or, when the caller is late, delivers the newest due frame and skips the
 index of the frames it missed, as a real free-running camera drops frames.
+
+It is also the "virtual camera" of ``palpate cameras`` (always listed,
+previewed like a real one): :meth:`SyntheticCamera.camera_report` says
+what it films and with which simulated lamp flicker
+(``SceneConfig.flicker`` and ``flicker_hz``, the positive case of the
+flicker check).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from palpate.actuators.base import Clock
 from palpate.mocks.render import ScenePose, SceneRenderer
 from palpate.mocks.scene_config import SceneConfig
 from palpate.mocks.world import World
-from palpate.sensing.base import Frame
+from palpate.sensing.base import CameraReport, Frame, SettingReadback
 from palpate.sensing.errors import SourceError
 
 __all__ = ["SyntheticCamera"]
@@ -96,3 +102,18 @@ class SyntheticCamera:
     def close(self) -> None:
         """Stop delivering frames."""
         self._closed = True
+
+    def camera_report(self) -> CameraReport:
+        """What the virtual camera films and how: its rate and size (always as asked), lamp and noise.
+
+        ``extra`` holds the simulated object, the lamp's relative flicker
+        amplitude and frequency (Hz), the illumination drift (relative per s)
+        and the sensor noise (grey levels).
+        """
+        cols, rows = self.config.size
+        settings = tuple(SettingReadback(name, value, value, "locked")
+                         for name, value in (("width", float(cols)), ("height", float(rows)), ("fps", self.fps)))
+        extra = {"object": self.world.spec.name, "flicker": self.config.flicker, "flicker_hz": self.config.flicker_hz,
+                 "drift_per_s": self.config.drift_per_s, "noise_sigma": self.config.noise_sigma,
+                 "seed": self.config.seed}
+        return CameraReport(source="synthetic", device="virtual", backend="renderer", settings=settings, extra=extra)

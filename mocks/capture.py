@@ -9,7 +9,10 @@ camera blocks), and can misbehave on request:
   the frame is never delivered);
 * ``repeat_next`` (int): that many reads return the previous frame again
   (a frozen driver);
-* ``openable`` (bool): ``isOpened()`` is False, as for a missing device.
+* ``openable`` (bool): ``isOpened()`` is False, as for a missing device;
+* ``refuse`` (set of ``CAP_PROP_*``): ``set`` answers False and keeps the old value;
+* ``adjust`` (dict ``CAP_PROP_*`` -> value): ``set`` answers True but the
+  device takes that value instead (a camera rounding to its own steps).
 
 ``CameraSource(..., capture_factory=lambda dev: capture, clock=clock)`` then
 runs on simulated time.
@@ -80,6 +83,9 @@ class EmulatedCapture:
         self._next_due = clock.now()
         self._last: np.ndarray | None = None
         self._props: dict[int, float] = {}
+        self.refuse: set[int] = set()
+        self.adjust: dict[int, float] = {}
+        self.set_calls: list[tuple[int, float]] = []  # every set() in order, for tests of the order
 
     def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
         return self.openable and not self.released
@@ -121,9 +127,15 @@ class EmulatedCapture:
         return self._props.get(prop_id, 0.0)
 
     def set(self, prop_id: int, value: float) -> bool:
-        """Record a property; like many drivers, the rate request is not honoured."""
-        self._props[prop_id] = float(value)
+        """Record a property; like many drivers, the rate request is not honoured (nor any in ``refuse``)."""
+        self.set_calls.append((prop_id, float(value)))
+        if prop_id in self.refuse:
+            return False
+        self._props[prop_id] = self.adjust.get(prop_id, float(value))
         return prop_id != cv2.CAP_PROP_FPS
+
+    def getBackendName(self) -> str:  # noqa: N802 - OpenCV's name
+        return "EMULATED"
 
     def release(self) -> None:
         self.released = True

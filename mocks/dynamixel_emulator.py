@@ -32,6 +32,12 @@ the rest of RAM.)  Without a simulated clock the motor model and the
 watchdog run in real time on the emulator's thread, also when no packet
 arrives (a host that died).
 
+Jaws: :class:`JawMechanics` may have hard stops at its closed and open
+ticks (the motor stalls on them and its current rises to Goal Current) and a
+non-linear linkage (``bend``), the truth a calibration must recover;
+:meth:`DynamixelEmulator.move_by_hand` moves the jaws with torque off and
+:meth:`DynamixelEmulator.true_opening_mm` is what calipers would read.
+
 Fault knobs: :attr:`DynamixelEmulator.no_reply` (instructions are executed,
 status packets are lost), :attr:`DynamixelEmulator.corrupt_crc` (status
 packets with a wrong CRC) and :attr:`DynamixelEmulator.corrupt_next_replies`
@@ -99,6 +105,9 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
+#: a goal this many ticks beyond a hard stop counts as pushing on it (a goal on the stop itself does not)
+STOP_PUSH_TICKS = 2.0
+
 ERR_RESULT_FAIL = 1
 ERR_INSTRUCTION = 2
 ERR_CRC = 3
@@ -162,7 +171,7 @@ class WorldLike(Protocol):
 
 @dataclass(frozen=True)
 class JawMechanics(Validated):
-    """The emulated gripper's linkage: servo ticks <-> jaw opening in mm (linear).
+    """The emulated gripper's linkage: servo ticks <-> jaw opening in mm.
 
     Attributes
     ----------
@@ -170,22 +179,63 @@ class JawMechanics(Validated):
         Present Position (ticks) with the jaws closed and fully open.
     closed_mm, open_mm : float
         Jaw opening in mm at those two positions.
+    stops : bool
+        Whether ``ticks_closed`` and ``ticks_open`` are hard stops: the horn
+        cannot pass them (nor be moved past them by hand), and a goal beyond
+        a stop leaves the motor pushing on it with all the current it may
+        draw (Present Current rises to Goal Current), as a real gripper
+        stalls on its closed stop.  Default False (the old, stop-less jaw).
+    bend : float
+        Non-linearity of the linkage, ``-1 < bend < 1`` (0: linear).  With
+        ``f = (ticks - ticks_closed) / (ticks_open - ticks_closed)`` the
+        opening is ``closed_mm + (open_mm - closed_mm) * (f + bend * f * (1 - f))``,
+        monotone in ticks (straight beyond the two positions, with the end
+        slopes); mid-stroke it is ``bend / 4`` of the stroke off the line.
     """
 
     ticks_closed: int
     ticks_open: int
     closed_mm: float = 0.0
     open_mm: float = 80.0
+    stops: bool = False
+    bend: float = field(default=0.0, metadata={"gt": -1.0, "lt": 1.0})
 
     @property
     def closing_sign(self) -> int:
         """+1 when closing increases the ticks, -1 otherwise."""
         return 1 if self.ticks_closed > self.ticks_open else -1
 
+    @property
+    def travel(self) -> tuple[float, float] | None:
+        """(lowest, highest) ticks the horn can reach with hard stops; None without them."""
+        if not self.stops:
+            return None
+        return float(min(self.ticks_closed, self.ticks_open)), float(max(self.ticks_closed, self.ticks_open))
+
     def opening_mm(self, ticks: float) -> float:
-        """Jaw opening in mm at a horn position in ticks."""
+        """Jaw opening in mm at a horn position in ticks (the truth calipers would measure)."""
         frac = (ticks - self.ticks_closed) / (self.ticks_open - self.ticks_closed)
-        return self.closed_mm + frac * (self.open_mm - self.closed_mm)
+        if frac < 0.0:  # beyond the stops the linkage goes on straight (monotone everywhere)
+            shaped = (1.0 + self.bend) * frac
+        elif frac > 1.0:
+            shaped = 1.0 + (1.0 - self.bend) * (frac - 1.0)
+        else:
+            shaped = frac + self.bend * frac * (1.0 - frac)
+        return self.closed_mm + shaped * (self.open_mm - self.closed_mm)
+
+    def ticks_at(self, opening_mm: float) -> float:
+        """Horn position in ticks (float) at which the jaws open ``opening_mm`` (inverse of :meth:`opening_mm`)."""
+        shaped = (opening_mm - self.closed_mm) / (self.open_mm - self.closed_mm)
+        if self.bend == 0.0:
+            frac = shaped
+        elif shaped < 0.0:
+            frac = shaped / (1.0 + self.bend)
+        elif shaped > 1.0:
+            frac = 1.0 + (shaped - 1.0) / (1.0 - self.bend)
+        else:  # bend*f^2 - (1 + bend)*f + shaped = 0, the root that is 0 at shaped = 0
+            b = 1.0 + self.bend
+            frac = (b - math.sqrt(b * b - 4.0 * self.bend * shaped)) / (2.0 * self.bend)
+        return self.ticks_closed + frac * (self.ticks_open - self.ticks_closed)
 
 
 @dataclass(frozen=True)
@@ -491,8 +541,9 @@ class EmulatedServo:
         load_ma: float,
         closing_sign: int,
         load_at: Callable[[float], float] | None = None,
+        travel: tuple[float, float] | None = None,
     ) -> None:
-        """Advance the motor by ``dt`` s against the object between the jaws.
+        """Advance the motor by ``dt`` s against the object between the jaws (and the jaws' stops).
 
         Parameters
         ----------
@@ -507,6 +558,10 @@ class EmulatedServo:
             (no state change).  With it the motor stops where the load equals
             the current it may draw (and is pushed back there); without it
             the motor simply stalls once the load reaches that current.
+        travel : (float, float), optional
+            Hard stops in ticks (:attr:`JawMechanics.travel`): the horn stays
+            within them, and with the goal beyond one (by more than
+            :data:`STOP_PUSH_TICKS`) it pushes on it with all the current it may draw.
         """
         with self._lock:
             available = self.available_current_ma()
@@ -520,9 +575,14 @@ class EmulatedServo:
                     target = self._force_limited(target, closing_sign, available, load_at)
                 elif (target - self._position) * closing_sign > 0 and load_ma >= available:
                     target = self._position  # stalled against the object
+                if travel is not None:
+                    target = min(max(target, travel[0]), travel[1])
                 velocity = (target - self._position) / dt
                 self._position = target
             current_ma = min(load_ma, available) * closing_sign if self.torque_on else 0.0
+            push = self._stop_push(travel) if self.torque_on else 0
+            if push:
+                current_ma = available * push  # stalled on a stop: the current rises to what it may draw
             self._store("Present Position", int(round(self._position)))
             self._store("Present Current", self.spec.ma_to_current(current_ma))
             if self._has("Present Velocity"):
@@ -530,6 +590,31 @@ class EmulatedServo:
             if self._has("Moving"):
                 moving = self.torque_on and abs(self.get("Goal Position") - self._position) > self.get("Moving Threshold")
                 self._store("Moving", int(moving))
+
+    def _stop_push(self, travel: tuple[float, float] | None) -> int:
+        """+1 / -1 when the horn sits on a stop with its goal beyond it (pushing towards more / fewer ticks)."""
+        if travel is None:
+            return 0
+        goal = self.get("Goal Position")
+        if self._position <= travel[0] + 0.5 and goal < travel[0] - STOP_PUSH_TICKS:
+            return -1
+        if self._position >= travel[1] - 0.5 and goal > travel[1] + STOP_PUSH_TICKS:
+            return 1
+        return 0
+
+    def move_by_hand(self, ticks: float) -> None:
+        """Test side: someone turns the horn to ``ticks`` with torque off (refused with torque on).
+
+        Raises
+        ------
+        RuntimeError
+            With torque on: the servo holds its position against the hand.
+        """
+        with self._lock:
+            if self.torque_on:
+                raise RuntimeError(f"emulated servo ID {self.id}: torque is on, the horn cannot be moved by hand")
+            self._position = float(ticks)
+            self._store("Present Position", int(round(ticks)))
 
     @staticmethod
     def _force_limited(target: float, closing_sign: int, available: float, load_at: Callable[[float], float]) -> float:
@@ -705,6 +790,46 @@ class DynamixelEmulator:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def move_by_hand(self, *, ticks: float | None = None, opening_mm: float | None = None,
+                     dxl_id: int | None = None) -> float:
+        """Test side: move the jaws by hand (torque off) to ``ticks`` or to ``opening_mm``; returns the ticks.
+
+        The jaws stop at the hard stops (:attr:`JawMechanics.stops`) as a
+        hand would feel them; ``opening_mm`` needs the mechanics.  Every
+        servo is moved (one per finger), or only ``dxl_id``.
+
+        Raises
+        ------
+        RuntimeError
+            A servo has torque on (it holds against the hand).
+        ValueError
+            Neither or both of ``ticks`` and ``opening_mm``; ``opening_mm`` without mechanics.
+        """
+        if (ticks is None) == (opening_mm is None):
+            raise ValueError("give ticks or opening_mm")
+        if opening_mm is not None:
+            if self.mechanics is None:
+                raise ValueError("opening_mm needs the jaw mechanics")
+            ticks = self.mechanics.ticks_at(opening_mm)
+        assert ticks is not None
+        travel = None if self.mechanics is None else self.mechanics.travel
+        if travel is not None:
+            ticks = min(max(ticks, travel[0]), travel[1])
+        with self._lock:
+            self._advance()
+            for servo in self.servos if dxl_id is None else [self.servo(dxl_id)]:
+                servo.move_by_hand(ticks)
+        return float(ticks)
+
+    def true_opening_mm(self, dxl_id: int | None = None) -> float:
+        """Test side: the jaw opening in mm calipers would measure now (the mechanics' truth)."""
+        if self.mechanics is None:
+            raise ValueError("the true opening needs the jaw mechanics")
+        with self._lock:
+            self._advance()
+            servos = self.servos if dxl_id is None else [self.servo(dxl_id)]
+            return sum(self.mechanics.opening_mm(s.position_ticks) for s in servos) / len(servos)
+
     def servo(self, dxl_id: int) -> EmulatedServo:
         for s in self.servos:
             if s.id == dxl_id:
@@ -816,9 +941,10 @@ class DynamixelEmulator:
         dt = 0.0 if self._last_t is None else max(0.0, now - self._last_t)
         self._last_t = now
         world, mechanics = self.world, self.mechanics
+        travel = None if mechanics is None else mechanics.travel
         if world is None or mechanics is None:
             for servo in self.servos:
-                servo.step(dt, 0.0, 1)
+                servo.step(dt, 0.0, 1 if mechanics is None else mechanics.closing_sign, travel=travel)
             return
         elastic = getattr(world, "elastic_force_n", None)
         for servo in self.servos:
@@ -827,14 +953,14 @@ class DynamixelEmulator:
                 def load_at(ticks: float, k: float = servo.motor.newton_per_ma) -> float:
                     return elastic(world.rest_width_mm - mechanics.opening_mm(ticks)) / k  # type: ignore[attr-defined]
             force_n = max(0.0, float(world.force_n()))
-            servo.step(dt, force_n / servo.motor.newton_per_ma, mechanics.closing_sign, load_at)
+            servo.step(dt, force_n / servo.motor.newton_per_ma, mechanics.closing_sign, load_at, travel)
         if dt > 0 or not self._world_started:  # a zero step would reset the world's squeeze rate
             openings = [max(0.0, mechanics.opening_mm(s.position_ticks)) for s in self.servos]
             world.update(sum(openings) / len(openings), now)
             self._world_started = True
         force_n = max(0.0, float(world.force_n()))
         for servo in self.servos:
-            servo.step(0.0, force_n / servo.motor.newton_per_ma, mechanics.closing_sign)
+            servo.step(0.0, force_n / servo.motor.newton_per_ma, mechanics.closing_sign, travel=travel)
 
     # -- instructions --------------------------------------------------------------
     def _dispatch(self, packet: Packet, servos: list[EmulatedServo]) -> list[bytes]:

@@ -16,7 +16,12 @@ delivers grey ``float32`` :class:`~palpate.sensing.base.Frame` objects with:
   delivered, and more than ``max_stale_frames`` in a row is a
   :class:`~palpate.sensing.errors.CameraError`;
 * stall detection: no new frame for ``stall_timeout_s`` is a ``CameraError``
-  (reads are retried only until then).
+  (reads are retried only until then);
+* locked settings: the pixel format, size, rate, manual exposure, gain,
+  manual focus and white balance asked for are set when the camera opens
+  (each automatic mode off before its manual value), then every property
+  is read back: :meth:`CameraSource.camera_report` says what was asked,
+  what the camera reports and which settings it refused.
 
 Images are ``(rows, cols)`` ``float32`` grey levels 0..255.
 """
@@ -34,16 +39,60 @@ import numpy as np
 
 from palpate.clock import Clock, MonotonicClock
 from palpate.drivers import BuildContext
-from palpate.sensing.base import Frame
+from palpate.sensing.base import CameraReport, Frame, SettingReadback, SettingStatus
 from palpate.sensing.camera_config import OpenCVCameraConfig
 from palpate.sensing.errors import CameraError, SourceError
 
-__all__ = ["CameraSource", "OpenCVCamera", "CaptureLike", "to_grey", "build_driver"]
+__all__ = ["CameraSource", "OpenCVCamera", "CaptureLike", "CAMERA_PROPERTIES", "to_grey", "fourcc_text",
+           "build_driver"]
 
 _log = logging.getLogger(__name__)
 
 #: intervals measured before drops are judged (the driver's claimed rate is not trusted for it)
 _MIN_INTERVALS = 3
+
+#: every setting read back, by name, in the order it is set: the pixel format before the size before the
+#: rate (as V4L2 negotiates a mode), and each automatic mode before its manual value (a camera ignores a
+#: manual exposure, focus or colour temperature while the automatic one is on)
+CAMERA_PROPERTIES = (
+    ("fourcc", cv2.CAP_PROP_FOURCC),
+    ("width", cv2.CAP_PROP_FRAME_WIDTH),
+    ("height", cv2.CAP_PROP_FRAME_HEIGHT),
+    ("fps", cv2.CAP_PROP_FPS),
+    ("auto_exposure", cv2.CAP_PROP_AUTO_EXPOSURE),
+    ("exposure", cv2.CAP_PROP_EXPOSURE),
+    ("gain", cv2.CAP_PROP_GAIN),
+    ("autofocus", cv2.CAP_PROP_AUTOFOCUS),
+    ("focus", cv2.CAP_PROP_FOCUS),
+    ("auto_white_balance", cv2.CAP_PROP_AUTO_WB),
+    ("white_balance_k", cv2.CAP_PROP_WB_TEMPERATURE),
+)
+
+#: CAP_PROP_AUTO_EXPOSURE value meaning "manual" per OpenCV backend: OpenCV's DirectShow and Media
+#: Foundation backends take 0.25; V4L2 takes the V4L2 menu value, 1 (V4L2_EXPOSURE_MANUAL), used for the rest
+_MANUAL_EXPOSURE = {"DSHOW": 0.25, "MSMF": 0.25}
+_MANUAL_EXPOSURE_DEFAULT = 1.0
+
+#: a reported value within this relative tolerance of the request counts as taken (a camera rounds an
+#: exposure or a rate to its own steps: 30 fps may come back as 30.00003)
+_MATCH_RTOL = 0.01
+_MATCH_ATOL = 1e-3
+
+
+def fourcc_text(code: float) -> str | None:
+    """The four characters of an OpenCV FOURCC code (``CAP_PROP_FOURCC``), None when it is not one."""
+    if not math.isfinite(code) or code <= 0 or code >= 2**32:
+        return None
+    raw = int(code).to_bytes(4, "little")
+    return raw.decode("ascii") if all(32 <= b < 127 for b in raw) else None
+
+
+def _matches(requested: float | str, reported: float | str | None) -> bool:
+    if reported is None:
+        return False
+    if isinstance(requested, str) or isinstance(reported, str):
+        return str(requested) == str(reported)
+    return math.isclose(float(reported), float(requested), rel_tol=_MATCH_RTOL, abs_tol=_MATCH_ATOL)
 
 
 class CaptureLike(Protocol):
@@ -105,6 +154,18 @@ class CameraSource:
         (default: ``time.monotonic``; the rig passes its shared clock).
     capture_factory : callable, optional
         ``capture_factory(device) -> CaptureLike`` (default ``cv2.VideoCapture``).
+    fourcc : str, optional
+        Pixel format to request (four characters, ``MJPG``).
+    exposure : float, optional
+        Manual exposure in the backend's unit (V4L2: 100 us steps); auto-exposure is switched off first.
+    gain : float, optional
+        Gain to request, the camera's unit.
+    focus : float, optional
+        Manual focus, the camera's unit; autofocus is switched off first.
+    white_balance_k : float, optional
+        White balance temperature in K; automatic white balance is switched off first.
+
+    Nothing given (the default) asks nothing beyond ``fps`` and ``size``.
     """
 
     def __init__(
@@ -119,9 +180,20 @@ class CameraSource:
         rate_window: int = 30,
         clock: Clock | None = None,
         capture_factory: Callable[[int | str], CaptureLike] = cv2.VideoCapture,
+        fourcc: str | None = None,
+        exposure: float | None = None,
+        gain: float | None = None,
+        focus: float | None = None,
+        white_balance_k: float | None = None,
     ) -> None:
         if fps is not None and not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps: must be > 0, got {fps}")
+        if fourcc is not None and len(fourcc) != 4:
+            raise ValueError(f"fourcc: must be four characters, got {fourcc!r}")
+        for name, value in (("exposure", exposure), ("gain", gain), ("focus", focus),
+                            ("white_balance_k", white_balance_k)):
+            if value is not None and not math.isfinite(value):
+                raise ValueError(f"{name}: must be finite, got {value}")
         if not stall_timeout_s > 0:
             raise ValueError(f"stall_timeout_s: must be > 0, got {stall_timeout_s}")
         if max_stale_frames < 0 or rate_window <= _MIN_INTERVALS or not drop_factor > 1:
@@ -145,6 +217,27 @@ class CameraSource:
         self.frames_dropped = 0
         self.frames_stale = 0
         self.failed_reads = 0
+        #: the lockable settings asked for, by name (see :data:`CAMERA_PROPERTIES`); the automatic modes
+        #: that must be off are added when the backend is known (at open)
+        self.locks: dict[str, float | str] = {}
+        if fourcc is not None:
+            self.locks["fourcc"] = fourcc
+        if size is not None:
+            self.locks["width"], self.locks["height"] = float(size[0]), float(size[1])
+        if fps is not None:
+            self.locks["fps"] = float(fps)
+        for name, value, auto in (("exposure", exposure, "auto_exposure"), ("gain", gain, None),
+                                  ("focus", focus, "autofocus"), ("white_balance_k", white_balance_k,
+                                                                  "auto_white_balance")):
+            if value is not None:
+                if auto is not None:
+                    self.locks[auto] = math.nan  # the backend's "off" value, chosen at open
+                self.locks[name] = float(value)
+        self.backend = "unknown"
+        self._asked: dict[str, float | str] = {}  # what was sent, by name (after open)
+        self._accepted: dict[str, bool] = {}  # what set() answered, by name
+        self._readback: dict[str, float | str | None] = {}  # the last values read back
+        self._last_shape: tuple[int, ...] | None = None
 
     # -- rates ---------------------------------------------------------------
     @property
@@ -184,15 +277,93 @@ class CameraSource:
         if not cap.isOpened():
             cap.release()
             raise SourceError(f"camera {self.device!r}: cannot open (no such device, busy, or no permission)")
-        if self.requested_fps is not None:
-            cap.set(cv2.CAP_PROP_FPS, float(self.requested_fps))
-        if self.size is not None:
-            cap.set(cv2.CAP_PROP_FRAME_WIDTH, float(self.size[0]))
-            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, float(self.size[1]))
+        self.backend = _backend_name(cap)
+        self._apply_locks(cap)
         claimed = float(cap.get(cv2.CAP_PROP_FPS))
         self.nominal_fps = claimed if math.isfinite(claimed) and claimed > 0 else math.nan
         self._cap = cap
-        _log.info("camera %r open, driver claims %.3g fps", self.device, self.nominal_fps)
+        self._readback = self._read_properties(cap)
+        refused = self.camera_report().refused
+        if refused:
+            _log.warning("camera %r (%s) did not take %s", self.device, self.backend, ", ".join(
+                f"{name} (asked {self._asked[name]!r}, reports {self._readback.get(name)!r})" for name in refused))
+        _log.info("camera %r open (%s), driver claims %.3g fps", self.device, self.backend, self.nominal_fps)
+
+    def _apply_locks(self, cap: CaptureLike) -> None:
+        """Send every setting asked for, in :data:`CAMERA_PROPERTIES` order, and keep what ``set`` answered."""
+        manual = _MANUAL_EXPOSURE.get(self.backend.upper(), _MANUAL_EXPOSURE_DEFAULT)
+        off = {"auto_exposure": manual, "autofocus": 0.0, "auto_white_balance": 0.0}
+        self._asked, self._accepted = {}, {}
+        for name, prop in CAMERA_PROPERTIES:
+            if name not in self.locks:
+                continue
+            value = self.locks[name]
+            if isinstance(value, float) and math.isnan(value):
+                value = off[name]
+            sent = float(cv2.VideoWriter_fourcc(*value)) if name == "fourcc" else float(value)
+            try:
+                ok = bool(cap.set(prop, sent))
+            except cv2.error as exc:
+                _log.debug("camera %r: set %s failed: %s", self.device, name, exc)
+                ok = False
+            self._asked[name] = value
+            self._accepted[name] = ok
+
+    def _read_properties(self, cap: CaptureLike) -> dict[str, float | str | None]:
+        """Every property of :data:`CAMERA_PROPERTIES` as the camera reports it now (None: it does not say)."""
+        values: dict[str, float | str | None] = {}
+        for name, prop in CAMERA_PROPERTIES:
+            try:
+                raw = float(cap.get(prop))
+            except (cv2.error, TypeError, ValueError):
+                values[name] = None
+                continue
+            if name == "fourcc":
+                values[name] = fourcc_text(raw)
+            else:
+                values[name] = raw if math.isfinite(raw) else None
+        return values
+
+    def camera_report(self) -> CameraReport:
+        """What was asked of the camera and what it reports (read back now when open, else at the last open).
+
+        Every property of :data:`CAMERA_PROPERTIES` is listed; OpenCV
+        answers -1 (or 0) for a property a backend does not know, and that
+        answer is reported as it is.  A setting asked for is ``locked``
+        when the camera reports the value asked (within 1 %), else
+        ``refused`` when ``set`` said no and ``differs`` when ``set`` said
+        yes; one not asked for is ``free``.
+
+        Raises
+        ------
+        SourceError
+            Before the camera was ever opened.
+        """
+        if self._cap is not None:
+            self._readback = self._read_properties(self._cap)
+        elif not self._readback:
+            raise SourceError(f"camera {self.device!r}: no settings to report before it is opened")
+        settings = []
+        for name, _ in CAMERA_PROPERTIES:
+            reported = self._readback.get(name)
+            requested = self._asked.get(name)
+            status: SettingStatus
+            if requested is None:
+                status = "free"
+            elif _matches(requested, reported):
+                status = "locked"  # holds what was asked, whatever set() answered (a file already in that mode)
+            elif not self._accepted.get(name, False):
+                status = "refused"
+            else:
+                status = "differs"
+            settings.append(SettingReadback(name, requested, reported, status))
+        extra: dict[str, object] = {"claimed_fps": self.nominal_fps, "measured_fps": self.measured_fps,
+                                    "frames_delivered": self.frames_delivered, "frames_dropped": self.frames_dropped}
+        if self._last_shape is not None:
+            extra["delivered_size"] = [self._last_shape[1], self._last_shape[0]]
+            extra["delivered_channels"] = self._last_shape[2] if len(self._last_shape) == 3 else 1
+        return CameraReport(source="opencv", device=str(self.device), backend=self.backend,
+                            settings=tuple(settings), extra=extra)
 
     def read(self) -> Frame:
         """The next new frame.
@@ -248,6 +419,7 @@ class CameraSource:
         self._index += 1 + missed
         self._times.append(now)
         self._last_raw = raw.copy()
+        self._last_shape = tuple(raw.shape)
         self.frames_delivered += 1
         return Frame(index=self._index, t=now, image=to_grey(raw))
 
@@ -267,6 +439,17 @@ class CameraSource:
         self.close()
 
 
+def _backend_name(cap: CaptureLike) -> str:
+    """The OpenCV backend that opened ``cap`` (``V4L2``, ``FFMPEG``, ...), ``unknown`` when it does not say."""
+    getter = getattr(cap, "getBackendName", None)
+    if getter is None:
+        return "unknown"
+    try:
+        return str(getter())
+    except cv2.error:
+        return "unknown"
+
+
 #: another name of :class:`CameraSource`: the frame source of ``camera.source: opencv``
 OpenCVCamera = CameraSource
 
@@ -274,8 +457,11 @@ OpenCVCamera = CameraSource
 def build_driver(settings: OpenCVCameraConfig, context: BuildContext) -> CameraSource:
     """The registry's builder of ``camera.source: opencv`` (see :data:`palpate.sensing.camera_config.DRIVER`).
 
-    The camera is not opened; its time stamps use the rig's clock.
+    The camera is not opened; its time stamps use the rig's clock.  The
+    section's locked settings (``fourcc``, ``exposure``, ``gain``, ``focus``,
+    ``white_balance_k``) are asked for when it opens.
     """
     return CameraSource(settings.device, fps=settings.fps, size=settings.size,
                         stall_timeout_s=settings.stall_timeout_s, max_stale_frames=settings.max_stale_frames,
-                        clock=context.clock)
+                        clock=context.clock, fourcc=settings.fourcc, exposure=settings.exposure,
+                        gain=settings.gain, focus=settings.focus, white_balance_k=settings.white_balance_k)

@@ -12,7 +12,9 @@ import pytest
 from palpate.actuators.trace import Trace
 from palpate.policy.trials.batch import LABEL_COLUMNS, read_table, run_batch
 from palpate.policy.cli.main import main
-from palpate.policy.trials.dataset import LABELS_FILE, GenerationSettings, TrialLabels, generate_dataset, write_labels
+from palpate.policy.trials.dataset import (
+    LABELS_FILE, GenerationSettings, TrialLabels, generate_dataset, load_trial, write_labels,
+)
 from palpate.policy.loop.records import RunWriter
 from palpate.sensing.video_file import read_video
 
@@ -60,8 +62,8 @@ def test_table_resume_and_force(fresh):
     assert table.read_bytes() == first
 
     # a changed label file recomputes that trial only
-    labels_path = fresh / "C4_fill1_trial1" / LABELS_FILE
-    labels_path.write_text(labels_path.read_text() + "notes: re-measured\n")
+    labels_path = load_trial(fresh / "C4_fill1_trial1").labels_path  # the clip's metadata, video.yaml
+    labels_path.write_text(labels_path.read_text().replace("notes: ''", "notes: re-measured"))
     changed = run_batch(fresh, workers=1)
     assert (changed.computed, changed.skipped) == (1, 4)
     assert run_batch(fresh, workers=1, force=True).computed == 5

@@ -18,6 +18,7 @@ from palpate.policy.trials.dataset import (
     draw_conditions,
     generate_dataset,
     load_labels,
+    load_trial,
     planned_trials,
     read_probe_window,
     write_labels,
@@ -80,13 +81,14 @@ def test_generate_writes_videos_labels_and_resumes(tmp_path):
     folders = generate_dataset(tmp_path, settings)
     assert [f.name for f in folders] == ["C4_fill0_trial1", "C4_fill1_trial1", "C4_fill2_trial1", "C4_fill3_trial1",
                                          "T1_trial1"]
-    labels = load_labels(tmp_path / "C4_fill2_trial1" / LABELS_FILE)
+    labels = load_trial(tmp_path / "C4_fill2_trial1").labels  # from the clip's metadata, video.yaml
+    assert not (tmp_path / "C4_fill2_trial1" / LABELS_FILE).exists()
     assert (labels.object, labels.fill_index, labels.fill_ml, labels.trial) == ("C4", 2, 188.0, 1)
     assert labels.source == "simulated" and labels.period_frames == 10.0
     assert labels.geometry.roi_xywh is not None and labels.geometry.axis_xy is not None
     video, fps = read_video(tmp_path / "C4_fill2_trial1" / "video.avi")
     assert video.shape == (40, 40, 48) and fps == pytest.approx(60.0)
-    t1 = load_labels(tmp_path / "T1_trial1" / LABELS_FILE)
+    t1 = load_trial(tmp_path / "T1_trial1").labels
     assert t1.fill_index is None
     before = (tmp_path / "T1_trial1" / "video.avi").stat().st_mtime_ns
     seen = []

@@ -299,7 +299,7 @@ def _final_json(out: str) -> dict:
 
 
 def test_rigid_with_a_heavy_lift_is_held_by_the_cap_and_the_record_agrees(tmp_path, capsys) -> None:
-    code = main(["probe", "--object", "RIGID", "--set", "decision.lift_effort=20", "--out", str(tmp_path)])
+    code = main(["probe", "--json", "--object", "RIGID", "--set", "decision.lift_effort=20", "--out", str(tmp_path)])
     result = _final_json(capsys.readouterr().out)
     limits = result["limits"]
     run = read_run(result["run_dir"])

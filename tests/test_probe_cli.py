@@ -1,4 +1,4 @@
-"""``palpate probe`` and ``palpate demo`` on the mock rig: live lines, final JSON, exit codes, dry runs."""
+"""``palpate probe`` and ``palpate demo`` on the mock rig: live table, final JSON (``--json``), exit codes, dry runs."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 
 from palpate.policy.cli.main import main
 from palpate.policy.loop.records import read_run
+from palpate.policy.loop.recording import read_window
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -20,16 +21,18 @@ def _final_json(out: str) -> dict:
 
 
 def test_probe_prints_a_line_per_window_then_the_result(tmp_path, capsys):
-    code = main(["probe", "--object", "RIGID", "--out", str(tmp_path)])
-    out = capsys.readouterr().out
-    result = _final_json(out)
+    code = main(["probe", "--object", "RIGID", "--json", "--live", "--out", str(tmp_path)])
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)  # --json: stdout is the result only
     assert code == 4 and result["status"] == "rigid" and result["exit_code"] == 4
-    window_lines = [line for line in out.splitlines() if line.startswith("window ")]
+    err = captured.err.splitlines()
+    header = next(i for i, line in enumerate(err) if line.split()[:2] == ["window", "A"])
+    assert err[header].split() == ["window", "A", "mm", "G", "E", "SNR", "nu", "ramp", "decision"]
+    window_lines = err[header + 1: header + 1 + result["windows_used"]]
     assert len(window_lines) == result["windows_used"] == len(result["windows"])
-    assert all(" A=" in line and " G=" in line and " E=" in line and " SNR=" in line and " nu=" in line
-               and "-> " in line for line in window_lines)
-    assert window_lines[-1].endswith("-> rigid")
-    assert "max effort      : 30 N" in out  # the limits are printed at the start
+    assert [int(line.split()[0]) for line in window_lines] == [w["window"] for w in result["windows"]]
+    assert window_lines[-1].endswith(" rigid")
+    assert "max effort      : 30 N" in captured.err  # the limits are printed at the start
     assert {"status", "statistics", "stiffness", "decision", "windows_used", "limits"} <= set(result)
     assert result["limits"]["respected"] and result["decision"]["category"] == "rigid"
     run = read_run(result["run_dir"])
@@ -37,7 +40,7 @@ def test_probe_prints_a_line_per_window_then_the_result(tmp_path, capsys):
 
 
 def test_fill_level_and_set_reach_the_simulated_object(tmp_path, capsys):
-    code = main(["probe", "--object", "C2", "--fill", "3", "--set", "probe.grip_check.enabled=false",
+    code = main(["probe", "--json", "--object", "C2", "--fill", "3", "--set", "probe.grip_check.enabled=false",
                  "--out", str(tmp_path)])
     result = _final_json(capsys.readouterr().out)
     run = read_run(result["run_dir"])
@@ -69,7 +72,8 @@ def test_object_needs_a_synthetic_camera(tmp_path, capsys):
 
 @pytest.mark.parametrize("rig", ["dynamixel_xm430", "baxter_left"])
 def test_dry_run_of_a_real_rig_runs_its_limits_on_the_mock(tmp_path, capsys, rig):
-    code = main(["probe", "--config", str(ROOT / f"configs/rigs/{rig}.yaml"), "--dry-run", "--out", str(tmp_path)])
+    code = main(["probe", "--json", "--config", str(ROOT / f"configs/rigs/{rig}.yaml"), "--dry-run",
+                 "--out", str(tmp_path)])
     result = _final_json(capsys.readouterr().out)
     assert code == 0 and result["dry_run"] == {"ok": True, "commands_clamped": 0}
     run = read_run(result["run_dir"])
@@ -78,7 +82,7 @@ def test_dry_run_of_a_real_rig_runs_its_limits_on_the_mock(tmp_path, capsys, rig
 
 
 def test_dry_run_catches_a_command_the_limits_would_clamp(tmp_path, capsys):
-    code = main(["probe", "--dry-run", "--set", "probe.contact.close_speed_mm_s=100", "--object", "C4",
+    code = main(["probe", "--json", "--dry-run", "--set", "probe.contact.close_speed_mm_s=100", "--object", "C4",
                  "--set", "probe.max_windows=1", "--out", str(tmp_path)])
     result = _final_json(capsys.readouterr().out)
     assert code == 8 and not result["dry_run"]["ok"] and result["dry_run"]["commands_clamped"] > 0
@@ -103,7 +107,8 @@ def test_a_configured_model_gives_the_class(tmp_path, capsys):
     x = np.vstack([rng.normal(0.2, 0.02, (10, 2)), rng.normal(0.8, 0.05, (10, 2))])
     model = fit_model(x, ["far"] * 10 + ["near"] * 10, feature_names=names, settings=TrainingSettings())
     path = save_model(tmp_path / "model.npz", model)
-    code = main(["probe", "--object", "C4", "--set", f"model={path}", "--set", "probe.grip_check.enabled=false",
+    code = main(["probe", "--json", "--object", "C4", "--set", f"model={path}",
+                 "--set", "probe.grip_check.enabled=false",
                  "--out", str(tmp_path)])
     decision = _final_json(capsys.readouterr().out)["decision"]
     assert code == 0 and decision["source"] == "model" and decision["class"] in ("far", "near")
@@ -117,7 +122,7 @@ def _only_run(tmp_path):
 
 
 def test_a_dry_run_records_the_exit_code_it_ends_with(tmp_path, capsys):
-    code = main(["probe", "--dry-run", "--set", "probe.contact.close_speed_mm_s=100", "--object", "C4",
+    code = main(["probe", "--json", "--dry-run", "--set", "probe.contact.close_speed_mm_s=100", "--object", "C4",
                  "--set", "probe.max_windows=1", "--out", str(tmp_path)])
     result = _final_json(capsys.readouterr().out)
     assert code == 8 == result["exit_code"] == _only_run(tmp_path).stop["exit_code"]
@@ -150,7 +155,9 @@ def test_an_unreachable_contact_threshold_is_refused_before_squeezing(tmp_path, 
     assert code == 2 == run.stop["exit_code"] and run.stop["status"] == "bad_input"
     assert "limits.max_effort" in run.stop["reason"] and "nothing was squeezed" in run.stop["reason"]
     approach = run.of("approach")[0]
-    trace = run.arrays(approach["file"])
-    assert set(trace) == {f"trace.{c}" for c in ("t_s", "commanded_mm", "state_t_s", "opening_mm", "effort")}
-    assert trace["trace.opening_mm"].min() > 90.0 and trace["trace.effort"].max() == 0.0  # never closed on F1
+    trace = read_window(run.path, approach["file"]).trace
+    table = (run.path / approach["files"]["trace"]).read_text(encoding="utf-8").splitlines()
+    assert table[2].split(",") == ["t_s", "commanded_mm", "state_t_s", "opening_mm", "effort"]  # named columns
+    assert "effort=N" in table[1]  # with units
+    assert trace.opening_mm.min() > 90.0 and trace.effort.max() == 0.0  # never closed on F1
     assert approach["ended"] == run.stop["reason"]

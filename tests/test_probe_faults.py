@@ -23,6 +23,7 @@ from palpate.mocks.world import World
 from palpate.mocks.catalogue import get_object
 from palpate.policy.loop.probe import StopRequest, graded_stop, run_probe
 from palpate.policy.loop.records import RunWriter, read_run
+from palpate.policy.loop.recording import read_window
 from palpate.policy.loop.rig import build_rig, load_rig_config
 from palpate.policy.loop.status import Status
 from palpate.sensing.base import Frame
@@ -71,7 +72,7 @@ def _assert_safe_and_recorded(rig, result, run, status):
     assert run.stop["status"] == status and run.stop["reason"] == result.reason
     cut = [w for w in run.of("window") if not w["complete"]]
     assert len(cut) == 1, "the window cut short is recorded"
-    frames = run.arrays(cut[0]["file"])["frames"]
+    frames = read_window(run.path, cut[0]["file"]).frames
     assert 0 < frames.shape[0] < cut[0]["cycles"] * 15
     return cut[0], frames
 
@@ -245,10 +246,10 @@ def test_a_threshold_too_high_for_the_object_stops_the_search_without_crushing_t
     limits = rig.config.limits
     assert result.status == "no_contact" and run.stop["exit_code"] == result.exit_code == 7
     assert "stayed below the contact threshold" in result.reason
-    trace = run.arrays(run.of("approach")[0]["file"])
-    lowest = trace["trace.opening_mm"].min()
+    trace = read_window(run.path, run.of("approach")[0]["file"]).trace
+    lowest = trace.opening_mm.min()
     assert lowest > limits.min_opening_mm + 10.0, "stopped well above the bottom of the window"
-    assert trace["trace.effort"].max() < limits.max_effort
+    assert trace.effort.max() < limits.max_effort
     assert not rig.actuator.actuator.torque_on
     assert rig.actuator.actuator.motor_opening_mm > lowest, "released open"
 
@@ -256,7 +257,7 @@ def test_a_threshold_too_high_for_the_object_stops_the_search_without_crushing_t
 def test_the_approach_is_traced_and_saved_like_a_window(tmp_path):
     rig, result, run = _probe(tmp_path, overrides=["probe.max_windows=1", "probe.grip_check.enabled=false"])
     approach = run.of("approach")[0]
-    trace = run.arrays(approach["file"])
-    assert approach["ended"] == "contact by effort" and approach["setpoints"] == trace["trace.t_s"].size > 10
-    assert trace["trace.opening_mm"][-1] == pytest.approx(run.of("contact")[0]["opening_mm"], abs=0.5)
+    trace = read_window(run.path, approach["file"]).trace
+    assert approach["ended"] == "contact by effort" and approach["setpoints"] == trace.t_s.size > 10
+    assert trace.opening_mm[-1] == pytest.approx(run.of("contact")[0]["opening_mm"], abs=0.5)
     assert run.events.index(approach) < run.events.index(run.of("contact")[0])

@@ -21,6 +21,7 @@ from palpate.mocks.objects import ObjectSpec
 from palpate.mocks.catalogue import load_catalogue
 from palpate.policy.loop.probe import ProbeResult, run_probe
 from palpate.policy.loop.records import RunRecords, RunWriter, read_run
+from palpate.policy.loop.recording import read_window
 from palpate.policy.loop.rig import RigConfig, build_rig, load_rig_config
 
 CATALOGUE = load_catalogue()
@@ -104,8 +105,7 @@ def test_limits_hold_on_the_recorded_trace(probe, case):
     measured = []
     for event in p.run.events:
         if event.get("file"):
-            arrays = p.run.arrays(event["file"])
-            measured.append(Trace.from_arrays(arrays))  # window traces and the grip-check trace alike
+            measured.append(read_window(p.run.path, event["file"]).trace)  # window traces and the grip check's alike
     data = Trace.concatenate(measured)
     opening, effort = data.opening_mm, data.effort
     assert np.nanmin(opening) >= lim.min_opening_mm - lim.fault_margin_mm
@@ -175,8 +175,10 @@ def test_run_folder_holds_the_resolved_config_and_device(probe):
     assert run.start["device"]["model"] == "MockGripper" and run.start["seed"] == 0
     windows = run.of("window")
     assert [w["index"] for w in windows] == list(range(len(windows)))
-    arrays = run.arrays(windows[0]["file"])
-    n = arrays["frames"].shape[0]
-    assert arrays["frames"].shape[1:] == (96, 128) and arrays["frame_t"].shape == (n,)
-    assert np.all(np.diff(arrays["frame_t"]) > 0)
-    assert Path(run.path, "reference.npz").is_file()
+    window = read_window(run.path, windows[0]["file"])
+    n = window.frames.shape[0]
+    assert window.frames.shape[1:] == (96, 128) and window.frame_t.shape == (n,)
+    assert np.all(np.diff(window.frame_t) > 0)
+    (reference,) = run.of("reference")
+    assert read_window(run.path, reference["file"]).frames.shape[1:] == (96, 128)
+    assert Path(run.path, reference["files"]["video"]).is_file()

@@ -31,7 +31,7 @@ def test_layout_table_matches_the_package_map():
 
 
 def test_every_code_folder_is_in_the_table():
-    folders = {p.name for p in ROOT.iterdir() if p.is_dir() and any(p.glob("*.py")) and p.name not in ("tests", "bench", "examples")}
+    folders = {p.name for p in ROOT.iterdir() if p.is_dir() and any(p.glob("*.py")) and p.name not in ("tests", "bench", "examples", "tools")}
     rooms = {f"policy/{p.name}" for p in (ROOT / "policy").iterdir() if p.is_dir() and any(p.glob("*.py"))}
     described = set(_layout_rows())
     assert (folders - {"policy"}) | rooms <= described, sorted(((folders - {"policy"}) | rooms) - described)

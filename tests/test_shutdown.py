@@ -26,6 +26,7 @@ import pytest
 from palpate.errors import OperatorStopError
 from palpate.policy.loop.probe import run_probe
 from palpate.policy.loop.records import RunWriter, read_run
+from palpate.policy.loop.recording import read_window
 from palpate.policy.loop.rig import build_rig, load_rig_config
 from palpate.policy.loop.shutdown import (
     AttachedRun,
@@ -195,9 +196,9 @@ def _check_records(out: Path, returncode: int) -> dict:
     run = read_run(_records_file(out).parent)
     assert run.complete, "start and stop records, no torn line"
     assert run.stop["exit_code"] == returncode == 130 and run.stop["status"] == "operator_stop"
-    assert run.of("approach") and run.arrays(run.of("approach")[0]["file"])["trace.opening_mm"].size
+    assert run.of("approach") and read_window(run.path, run.of("approach")[0]["file"]).trace.opening_mm.size
     for window in run.of("reference") + run.of("window"):
-        assert run.arrays(window["file"])["frames"].ndim == 3
+        assert read_window(run.path, window["file"]).frames.ndim == 3
     return {"run": run, "contact_mm": run.of("contact")[0]["opening_mm"]}
 
 

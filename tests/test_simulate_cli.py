@@ -10,6 +10,7 @@ from palpate.mocks.render import render_clip
 from palpate.policy.cli import cmd_simulate
 from palpate.mocks.catalogue import get_object
 from palpate.policy.cli.main import main
+from palpate.sensing.clip_meta import read_clip_meta
 from palpate.sensing.video_writer import read_back_uint8, to_uint8, verify_lossless, write_video
 
 SMALL = ["--size", "64x48", "--frames", "12"]
@@ -20,7 +21,7 @@ def test_simulate_writes_video_truth_and_meta(tmp_path, capsys) -> None:
     code = main(["simulate", "--object", "C2", "--fill", "2", "--amplitude-mm", "1.5", "--period-frames", "5.5",
                  "--noise", "1", "--seed", "4", "--out", str(out), *SMALL])
     assert code == 0
-    assert sorted(p.name for p in out.iterdir()) == ["meta.yaml", "truth.npz", "video.mkv"]
+    assert sorted(p.name for p in out.iterdir()) == ["truth.npz", "video.mkv", "video.yaml"]
     assert "wrote" in capsys.readouterr().out
     clip = render_clip(get_object("C2"), fill_index=2, amplitude_mm=1.5, period_frames=5.5, n_frames=12,
                        size=(64, 48), noise_sigma=1.0, seed=4)
@@ -34,10 +35,15 @@ def test_simulate_writes_video_truth_and_meta(tmp_path, capsys) -> None:
         np.testing.assert_allclose(truth["center_xy"], [31.5, 23.5])
         np.testing.assert_allclose(truth["axis_xy"], [0.0, 1.0])
         assert float(truth["period_frames"]) == 5.5
-    meta = yaml.safe_load((out / "meta.yaml").read_text())
-    assert meta["object"] == "C2" and meta["fill_index"] == 2 and meta["fill_ml"] == pytest.approx(188.0)
-    assert meta["files"]["codec"] == "FFV1" and meta["size"] == {"width": 64, "height": 48}
-    assert meta["object_spec"]["fill_bulge_ratio"] == pytest.approx(get_object("C2").fill_bulge_ratio)
+    meta = read_clip_meta(out / "video.yaml")  # the one metadata file of the clip
+    assert meta.source == "simulated" and meta.video == "video.mkv" and meta.frames == 12
+    assert meta.labels.object == "C2" and meta.labels.fill_index == 2 and meta.labels.fill_ml == pytest.approx(188.0)
+    assert meta.period_frames == 5.5 and meta.period_s == pytest.approx(5.5 / 60.0) and meta.fps == 60.0
+    assert meta.extra["codec"] == "FFV1" and meta.size == (64, 48)
+    assert meta.stimulus.amplitude_mm == 1.5 and meta.stimulus.amplitude_is == "compression"
+    assert meta.truth["axis_xy"] == [0.0, 1.0] and meta.truth["file"] == "truth.npz"
+    assert meta.extra["object_spec"]["fill_bulge_ratio"] == pytest.approx(get_object("C2").fill_bulge_ratio)
+    assert yaml.safe_load((out / "video.yaml").read_text())["palpate_clip"] == 1
     assert oct(out.stat().st_mode & 0o777) != oct(0o700)  # an ordinary folder, not mkdtemp's private one
 
 
@@ -94,7 +100,7 @@ def test_existing_output_needs_overwrite(tmp_path, capsys) -> None:
     assert main(["simulate", "--out", str(out), *SMALL]) == 2
     assert "already exists" in capsys.readouterr().err and (out / "keep.txt").exists()
     assert main(["simulate", "--out", str(out), "--overwrite", *SMALL]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["meta.yaml", "truth.npz", "video.mkv"]
+    assert sorted(p.name for p in out.iterdir()) == ["truth.npz", "video.mkv", "video.yaml"]
     assert [p.name for p in tmp_path.iterdir()] == ["sim"]
 
 

@@ -125,8 +125,54 @@ def test_classify_a_trial(workflow, capsys):
     assert answer["class"] == max(answer["probabilities"], key=answer["probabilities"].get)
     if answer["class"] == "B2":
         assert 0 <= answer["fill_level"] <= 6
+    # a training trial is like the training data: no warning, every check made
+    assert answer["reliable"] and answer["warnings"] == [] and answer["notes"] == []
+    assert answer["feature_distance"] <= answer["distance_threshold"]
     assert main(["classify", str(trial / "video.avi"), "--model", str(model)]) == 0
     assert "probabilities:" in capsys.readouterr().out
+
+
+def test_train_on_two_groups_warns_and_its_model_flags_a_type_it_never_saw(workflow, tmp_path, capsys):
+    with open(workflow["data"] / "table.csv", newline="") as fh:
+        reader = csv.DictReader(fh)
+        rows, columns = [r for r in reader if r["object"] in ("C1", "C2")], list(reader.fieldnames)
+    table = workflow["data"] / "table_c1_c2.csv"  # beside the trials: the training frame size is read from them
+    _write_table(table, rows, columns)
+    out = tmp_path / "two"
+    capsys.readouterr()
+    assert main(["train", str(table), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["n_groups"] == 2 and report["training_frame_sizes_px"] == [[128, 96]]
+    assert len(report["warnings"]) == 1 and "only 2 group(s)" in report["warnings"][0]
+    assert "not trustworthy below 5 groups" in capsys.readouterr().err
+    assert "warning: the cross-validation held out only 2" in (out / "report.txt").read_text()
+    assert main(["classify", str(workflow["data"] / "T1_trial1_take1"), "--model", str(out / "model.npz"),
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    answer = json.loads(captured.out)
+    assert not answer["reliable"] and answer["class"] in ("C1", "C2")
+    assert any("labelled T1, an object type the model never saw" in w for w in answer["warnings"])
+    assert "probabilities are unreliable" in answer["warnings"][-1]
+    assert captured.err.count("palpate classify: warning:") == len(answer["warnings"])
+
+
+def test_classify_flags_another_frame_size_and_an_old_model_says_the_check_is_unavailable(workflow, tmp_path,
+                                                                                          capsys):
+    model = workflow["out"] / "model.npz"
+    clip = tmp_path / "c1_160"
+    assert main(["simulate", "--object", "C1", "--out", str(clip), "--size", "160x120", "--frames", FRAMES,
+                 "--period-frames", PERIOD]) == 0
+    capsys.readouterr()
+    assert main(["classify", str(clip / "video.mkv"), "--model", str(model), "--period-frames", PERIOD,
+                 "--json"]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert not answer["reliable"]
+    assert any("filmed at 160x120 px, the training videos at 128x96 px" in w for w in answer["warnings"])
+    old = save_model(tmp_path / "old.npz", load_model(model))  # no training profile, as files before it
+    assert main(["classify", str(workflow["data"] / "C1_fill0_trial1"), "--model", str(old), "--json"]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert answer["reliable"] and answer["feature_distance"] is None
+    assert any("checks are unavailable" in n for n in answer["notes"])
 
 
 def test_model_from_another_version_or_features(workflow, tmp_path, capsys):
@@ -170,7 +216,7 @@ def test_bad_tables(workflow, tmp_path, capsys):
 
 
 def test_classify_a_probe_run(workflow, tmp_path, capsys):
-    from palpate.policy.trials.dataset import load_labels, write_labels
+    from palpate.policy.trials.dataset import load_trial, write_labels
     from palpate.policy.loop.records import RunWriter
     from palpate.sensing.video_file import read_video
 
@@ -184,7 +230,7 @@ def test_classify_a_probe_run(workflow, tmp_path, capsys):
     writer.stop(status="enough", exit_code=0, reason="test")
     writer.close()
     # the run, annotated like the trial it was filmed as (p, a, ROI), classifies as that object
-    labels = load_labels(trial / "labels.yaml")
+    labels = load_trial(trial).labels  # from the generated clip's metadata
     write_labels(writer.path, dataclasses.replace(labels, period_frames=None, fps=None, video=None))
     capsys.readouterr()
     assert main(["classify", str(writer.path), "--model", str(workflow["out"] / "model.npz"), "--json"]) == 0

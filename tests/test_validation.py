@@ -86,7 +86,12 @@ def _harvest() -> dict[type, Any]:
     from palpate.policy.loop.rig import load_rig_config
     from palpate.policy.trials.dataset import TrialLabels
 
-    roots: list[Any] = [load_config(default_catalogue_path(), Catalogue), TrialLabels(object="C2", trial=1)]
+    from palpate.actuators.dynamixel_config import CalibrationRecord
+    from palpate.mocks.dynamixel_emulator import JawMechanics
+
+    roots: list[Any] = [load_config(default_catalogue_path(), Catalogue), TrialLabels(object="C2", trial=1),
+                        CalibrationRecord(date="2026-12-19T21:40:00Z", points=((1000.0, 0.0), (2000.0, 80.0))),
+                        JawMechanics(ticks_closed=2500, ticks_open=1500, bend=0.2)]
     rigs = Path(str(importlib.resources.files("palpate.configs") / "rigs"))
     roots += [load_rig_config(path) for path in sorted(rigs.glob("*.yaml"))]
     found: dict[type, Any] = {}

@@ -46,6 +46,14 @@ camera:
     device: 0
     fps: 30.0
     size: [640, 480]
+    # Locks (`palpate cameras --preview --config baxter_left` shows what the camera took and refused;
+    # a key left out keeps the camera's own, automatic, setting):
+    # fourcc: MJPG              # pixel format; many USB cameras give 60 fps at 640x480 only in MJPG
+    # exposure: 100             # manual exposure in the backend's unit (V4L2: 100 us steps, so 100 = 10 ms,
+    #                           # a whole number of 100 Hz lamp periods; 167 = 16.7 ms for 60 Hz mains)
+    # gain: 0                   # sensor gain, camera unit
+    # focus: 0                  # manual focus (autofocus off), camera unit
+    # white_balance_k: 4600     # colour temperature in K (automatic white balance off)
 
 probe:
   max_windows: 6

@@ -7,7 +7,10 @@
 #
 # The calibration below is an example (a quarter turn of the horn opens the
 # jaws by 80 mm).  Measure yours: read Present Position with the jaws closed
-# and fully open (`palpate find-port` finds the port, ID and baud rate).
+# and fully open (`palpate find-port` finds the port, ID and baud rate), or let
+# `palpate calibrate --config dynamixel_xm430 --set actuator.dynamixel.port=PORT`
+# find the stops, measure a monotone tick->mm map (opening_map) and effort in N
+# against a spring, weight or force gauge, and write a calibrated copy of this file.
 name: dynamixel_xm430
 clock: realtime
 
@@ -49,6 +52,14 @@ camera:
     device: 0
     fps: 60.0
     size: [640, 480]
+    # Locks (`palpate cameras --preview --config dynamixel_xm430` shows what the camera took and refused;
+    # a key left out keeps the camera's own, automatic, setting):
+    # fourcc: MJPG              # pixel format; many USB cameras give 60 fps at 640x480 only in MJPG
+    # exposure: 100             # manual exposure in the backend's unit (V4L2: 100 us steps, so 100 = 10 ms,
+    #                           # a whole number of 100 Hz lamp periods; 167 = 16.7 ms for 60 Hz mains)
+    # gain: 0                   # sensor gain, camera unit
+    # focus: 0                  # manual focus (autofocus off), camera unit
+    # white_balance_k: 4600     # colour temperature in K (automatic white balance off)
 
 probe:
   contact:

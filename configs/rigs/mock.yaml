@@ -37,6 +37,8 @@ camera:
       frame_fill: 0.8        # the object fills most of the frame
       noise_sigma: 2.0
       seed: 0
+      # flicker: 0.003          # simulated lamp flicker, relative amplitude (the default), at
+      # flicker_hz: 100.0       # 100 Hz (50 Hz mains): `palpate cameras --preview --config mock` finds it
 
 probe:
   max_windows: 6

@@ -8,7 +8,10 @@
 #
 # Calibration: Goal Position 0 is fully open, 1150 fully closed; the stroke
 # is taken as linear from 106 mm open to 0 mm closed (the linkage is not
-# exactly linear: check with calipers at a few positions).
+# exactly linear: check with calipers at a few positions).  `palpate calibrate
+# --config rh_p12_rn --set actuator.dynamixel.port=PORT` measures the stops and
+# several points with calipers into a monotone map (opening_map), calibrates
+# effort to N, and writes a calibrated copy of this file.
 name: rh_p12_rn
 clock: realtime
 
@@ -50,6 +53,14 @@ camera:
     device: 0
     fps: 60.0
     size: [640, 480]
+    # Locks (`palpate cameras --preview --config rh_p12_rn` shows what the camera took and refused;
+    # a key left out keeps the camera's own, automatic, setting):
+    # fourcc: MJPG              # pixel format; many USB cameras give 60 fps at 640x480 only in MJPG
+    # exposure: 100             # manual exposure in the backend's unit (V4L2: 100 us steps, so 100 = 10 ms,
+    #                           # a whole number of 100 Hz lamp periods; 167 = 16.7 ms for 60 Hz mains)
+    # gain: 0                   # sensor gain, camera unit
+    # focus: 0                  # manual focus (autofocus off), camera unit
+    # white_balance_k: 4600     # colour temperature in K (automatic white balance off)
 
 probe:
   contact:

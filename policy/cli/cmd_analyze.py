@@ -1,6 +1,20 @@
-"""``palpate analyze VIDEO``: the matched filter, flow and statistics of one squeeze video.
+"""``palpate analyze VIDEO|RUN|RUN/window_NNN.mkv|BAG``: the matched filter, flow and statistics of one squeeze.
 
-Everything the options say is checked before any work: the ROI (at least
+What is analysed (:func:`load_clip`):
+
+* a video file: its frames; the stimulus period, frame rate and gain come
+  from the clip's metadata (``<clip>.yaml`` beside it, or an old
+  ``meta.yaml``/``labels.yaml``, see :mod:`palpate.sensing.clip_meta`)
+  when it has one;
+* a ``palpate probe`` run folder: its last accepted window (else its last
+  window with frames), at the period and gain the loop used, over its
+  whole cycles; ``RUN/window_003.mkv`` (or any file of that window, or an
+  old run's ``window_003.npz``) picks one window;
+* a ROS bag (a ROS 2 bag folder or a ROS 1 ``.bag``) with ``--topic``: the
+  camera topic is imported first (``palpate rosbag import``).
+
+``--period-frames`` or ``--frequency-hz`` override the metadata; without
+metadata one of them is required.  Everything the options say is checked before any work: the ROI (at least
 :data:`MIN_ROI_SIDE_PX` on a side, inside the frame), ``--center`` and
 ``--axis`` (finite; the axis not zero), and ``--out`` (a folder that is or
 can be made writable, not a file).  Values may be negative without ``=``
@@ -15,25 +29,28 @@ import json
 import math
 import logging
 import os
-import re
 from pathlib import Path
+
+from dataclasses import dataclass
+
+import numpy as np
 
 from palpate.errors import UserError
 from palpate.perception.matched_filter import FilterPreset
 from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings, analyze_video
 from palpate.config import load_config
+from palpate.policy.loop.records import RECORDS_FILE, read_run
+from palpate.policy.loop.recording import read_window
+from palpate.sensing.clip_meta import ClipMeta, find_clip_meta, meta_path_for
 from palpate.sensing.video_file import read_video
 
-HELP = "analyse a video of a periodic squeeze: nu, normalized flow statistics, energy E, SNR"
+HELP = ("analyse a video of a periodic squeeze (or a probe run's window, or a ROS bag's camera topic): nu, "
+        "normalized flow statistics, energy E, SNR")
 
 log = logging.getLogger(__name__)
 
 #: smallest ROI side, px: flow statistics over fewer pixels are noise
 MIN_ROI_SIDE_PX = 8
-
-_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-#: what argparse may take for a value although it starts with "-": numbers and comma lists of them
-NEGATIVE_VALUE = re.compile(rf"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?:,{_NUMBER})*$")
 
 
 def _pair(text: str, name: str) -> tuple[float, float]:
@@ -98,13 +115,144 @@ def check_out_folder(out: Path) -> None:
         raise UserError(f"--out {out}: cannot be made: {parent} is not writable")
 
 
+@dataclass(frozen=True)
+class LoadedClip:
+    """Frames to analyse and what is known of them.
+
+    Attributes
+    ----------
+    video : ndarray, shape (n, rows, cols), float32
+        Grey levels 0..255.
+    fps : float
+        Hz.
+    meta : ClipMeta or None
+        The clip's metadata (None: none found).
+    source : str
+        What was read, for messages (``RUN window 3``, a file name).
+    meta_path : Path or None
+        Where the metadata came from.
+    """
+
+    video: np.ndarray
+    fps: float
+    meta: ClipMeta | None
+    source: str
+    meta_path: Path | None = None
+
+
+def _run_window_file(run_dir: Path) -> str:
+    """The record's file of a run's last accepted window, else of its last window with frames."""
+    run = read_run(run_dir)
+    windows = [e for e in run.of("window") if e.get("file") and e.get("frames", 1)]
+    if not windows:
+        raise UserError(f"{run_dir}: the run recorded no window with frames")
+    accepted = [w for w in windows if w.get("trials") and w["trials"][-1].get("action") == "enough"]
+    return (accepted or windows)[-1]["file"]
+
+
+def _legacy_window_meta(run_dir: Path, file_name: str, fps: float) -> ClipMeta | None:
+    """Period and gain of an old run's ``.npz`` window, from its record."""
+    for event in read_run(run_dir).events:
+        if event.get("file") == file_name and event.get("period_s"):
+            last = (event.get("trials") or [{}])[-1]
+            analysis = last.get("analysis") or {}
+            period = analysis.get("period_frames") or float(event["period_s"]) * fps
+            return ClipMeta(source="probe", fps=fps if math.isfinite(fps) else None, period_frames=period,
+                            gain=last.get("gain"))
+    return None
+
+
+def load_clip(path: str | Path, *, fps: float | None = None, max_frames: int | None = None,
+              strict: bool = False) -> LoadedClip:
+    """Read what ``palpate analyze PATH`` analyses (a video, a run folder or one of its windows).
+
+    Parameters
+    ----------
+    path : str or Path
+        A video file, a ``palpate probe`` run folder, or a file of one of its windows.
+    fps : float, optional
+        Frame rate, Hz (overrides the container's and the metadata's).
+    max_frames : int, optional
+        Read at most this many frames (a run window: default its whole cycles).
+    strict : bool
+        A video with fewer frames than its container lists is an error.
+
+    Raises
+    ------
+    UserError
+        Missing or unreadable input (one line saying what and where).
+    """
+    path = Path(path)
+    run_dir, file_name = None, None
+    if path.is_dir() and (path / RECORDS_FILE).is_file():
+        run_dir, file_name = path, _run_window_file(path)
+    elif (path.parent / RECORDS_FILE).is_file() and path.suffix.lower() in (".mkv", ".yaml", ".npz", ".csv"):
+        run_dir, file_name = path.parent, path.name
+    if run_dir is not None:
+        rec = read_window(run_dir, file_name)
+        if rec.frames.shape[0] == 0:
+            raise UserError(f"{run_dir / file_name}: this phase has no frames (a trace only)")
+        rate = fps if fps is not None else rec.fps
+        meta = rec.clip if rec.clip is not None else _legacy_window_meta(run_dir, file_name, rate)
+        limit = max_frames if max_frames is not None else (meta.analysis_frames if meta is not None else None)
+        video = rec.grey_frames[:limit] if limit else rec.grey_frames
+        return LoadedClip(video, float(rate), meta, f"{run_dir} {file_name}", run_dir / file_name)
+    found = find_clip_meta(path) if path.is_file() else None
+    meta, meta_path = found if found is not None else (None, None)
+    if meta is not None and meta_path == path:  # the metadata file was given: analyse its video
+        if not meta.video:
+            raise UserError(f"{path}: the clip metadata names no video")
+        path = path.with_name(meta.video)
+    if fps is None and meta is not None and meta.fps is not None:
+        fps = meta.fps
+    video, rate = read_video(path, fps=fps, max_frames=max_frames, strict=strict)  # VideoFileError: exit 2
+    if meta is not None and meta.size is not None:  # a writer padded odd sides to even for the codec
+        cols, rows = meta.size
+        if video.shape[1] >= rows and video.shape[2] >= cols:
+            video = video[:, :rows, :cols]
+    if max_frames is None and meta is not None and meta.analysis_frames:
+        video = video[: meta.analysis_frames]
+    return LoadedClip(video, rate, meta, str(path), meta_path)
+
+
+def stimulus_period(clip: LoadedClip, *, period_frames: float | None = None,
+                    frequency_hz: float | None = None) -> float:
+    """The stimulus period in frames: the one given, else the clip's metadata.
+
+    Raises
+    ------
+    UserError
+        When neither gives one (saying what to give).
+    """
+    if frequency_hz is not None:
+        if not frequency_hz > 0:
+            raise UserError(f"--frequency-hz must be > 0, got {frequency_hz}")
+        return clip.fps / frequency_hz
+    if period_frames is not None:
+        return period_frames
+    known = clip.meta.stimulus_period_frames if clip.meta is not None else None
+    if known is None:
+        if clip.meta_path is not None:
+            where = f"{clip.meta_path} gives none"
+        elif clip.meta is not None:
+            where = "its metadata gives none"
+        else:
+            where = f"no {meta_path_for(Path(clip.source)).name} beside it"
+        raise UserError(f"{clip.source}: stimulus period unknown ({where}): give --period-frames T or "
+                        "--frequency-hz F")
+    return float(known)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    # argparse reads "-0.1,0.99" as an option unless it looks like a negative number; lists of numbers do here
-    parser._negative_number_matcher = NEGATIVE_VALUE  # noqa: SLF001 - analyze has no option that looks like one
-    parser.add_argument("video", type=Path, help="video file (any format OpenCV reads)")
-    period = parser.add_mutually_exclusive_group(required=True)
-    period.add_argument("--period-frames", type=float, metavar="T", help="stimulus period, frames")
+    parser.add_argument("video", type=Path,
+                        help="video file (any format OpenCV reads), a `palpate probe` run folder or one of its "
+                             "windows (RUN/window_003.mkv), or a ROS bag with --topic")
+    period = parser.add_mutually_exclusive_group()
+    period.add_argument("--period-frames", type=float, metavar="T",
+                        help="stimulus period, frames (default: the clip's metadata)")
     period.add_argument("--frequency-hz", type=float, metavar="F", help="stimulus frequency, Hz (uses the fps)")
+    parser.add_argument("--topic", metavar="TOPIC",
+                        help="a ROS bag's image topic (e.g. /camera/image_raw): import it, then analyse it")
     parser.add_argument("--fps", type=float, help="frame rate, Hz (overrides the container's)")
     parser.add_argument("--config", type=Path, help="YAML of AnalysisSettings (filter, flow, clahe, thresholds); "
                         "default: the loop's preset perception.pipeline.DEFAULT_ANALYSIS")
@@ -153,24 +301,28 @@ def run(args: argparse.Namespace) -> int:
         settings = dataclasses.replace(settings, clahe=True)
     if args.analysis_scale is not None:
         settings = dataclasses.replace(settings, analysis_scale=args.analysis_scale)  # ConfigError out of (0, 1]
-    video, fps = read_video(args.video, fps=args.fps, max_frames=args.max_frames,
-                            strict=args.strict)  # VideoFileError: exit 2
-    if args.roi is not None:
-        check_roi_in_frame(args.roi, video.shape[1:], args.video)
-    if args.frequency_hz is not None:
-        if not args.frequency_hz > 0:
-            raise UserError(f"--frequency-hz must be > 0, got {args.frequency_hz}")
-        period = fps / args.frequency_hz
-    else:
-        period = args.period_frames
     if args.stimulus_phase is not None and not math.isfinite(args.stimulus_phase):
         raise UserError(f"--stimulus-phase must be a finite number of rad, got {args.stimulus_phase}")
+    if args.topic is not None:
+        clip = _import_bag(args)
+    else:
+        clip = load_clip(args.video, fps=args.fps, max_frames=args.max_frames, strict=args.strict)
+    video, fps = clip.video, clip.fps
+    if args.roi is not None:
+        check_roi_in_frame(args.roi, video.shape[1:], args.video)
+    period = stimulus_period(clip, period_frames=args.period_frames, frequency_hz=args.frequency_hz)
+    gain = args.gain if args.gain is not None else (clip.meta.gain if clip.meta is not None else None)
+    phase = args.stimulus_phase
+    if phase is None and clip.meta is not None and args.period_frames is None and args.frequency_hz is None:
+        phase = clip.meta.stimulus.phase_rad  # only valid at the metadata's own period
     result = analyze_video(
-        video, period, settings, gain=args.gain, center_xy=args.center, axis_xy=args.axis, roi=args.roi,
-        stimulus_phase_rad=args.stimulus_phase,
+        video, period, settings, gain=gain, center_xy=args.center, axis_xy=args.axis, roi=args.roi,
+        stimulus_phase_rad=phase,
     )
     summary = result.summary()  # in px of the file, whatever the analysis scale
     summary.update(video=str(args.video), fps=fps)
+    if clip.meta_path is not None:
+        summary["metadata"] = str(clip.meta_path)
     if args.out:
         from palpate.policy.cli.figures_analysis import write_analysis_figures
 
@@ -180,6 +332,20 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_table(summary)
     return 0
+
+
+def _import_bag(args: argparse.Namespace) -> LoadedClip:
+    """Import a bag's image topic into a temporary clip (``palpate rosbag import``), then load it."""
+    import tempfile
+
+    from palpate.policy.cli.cmd_rosbag import import_bag
+
+    with tempfile.TemporaryDirectory(prefix="palpate-bag-") as tmp:
+        out = Path(tmp) / "clip.mkv"
+        import_bag(args.video, args.topic, out, period_frames=args.period_frames, frequency_hz=args.frequency_hz,
+                   max_frames=args.max_frames)
+        clip = load_clip(out, fps=args.fps, max_frames=args.max_frames, strict=args.strict)
+    return LoadedClip(clip.video, clip.fps, clip.meta, f"{args.video} {args.topic}", None)
 
 
 def _print_table(summary: dict) -> None:

@@ -9,7 +9,11 @@ Writes, into a new folder ``--out``:
   out), ``stimulus_mm`` (n,), ``compression_mm``
   (n,), ``jitter_xy`` (n, 2), ``fps``, ``period_frames``, ``px_per_mm``,
   ``bulge_ratio``,
-- ``meta.yaml``: what was simulated, with which parameters.
+- ``video.yaml``: the clip's metadata (:mod:`palpate.sensing.clip_meta`):
+  period, fps, size, the stimulus, the object and fill level as labels, the
+  ground truth's summary (``truth``: median nu, p, a, px/mm, ...) and the
+  render settings (``extra``), so ``palpate analyze video.mkv`` needs no
+  ``--period-frames``.  (Folders simulated before hold ``meta.yaml``, still read.)
 
 The folder is assembled in a temporary folder next to it and renamed into
 place only when complete, so a failure leaves nothing half-written.
@@ -29,13 +33,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from palpate.errors import UserError
 from palpate.mocks.render import SimulatedClip, render_clip
 from palpate.policy.cli.arguments import parse_size
 from palpate.mocks.catalogue import get_object
 from palpate.jsonable import to_plain
+from palpate.sensing.clip_meta import ClipLabels, ClipMeta, ClipStimulus, meta_path_for, write_clip_meta
 from palpate.sensing.video_writer import LOSSLESS_FOURCC, verify_lossless, write_video
 
 HELP = "render a synthetic squeeze video with ground-truth flow, p, a, mask and nu"
@@ -44,7 +48,10 @@ log = logging.getLogger(__name__)
 
 VIDEO_NAME = "video.mkv"
 TRUTH_NAME = "truth.npz"
-META_NAME = "meta.yaml"
+META_NAME = meta_path_for(VIDEO_NAME).name
+#: keys of the description that have a place of their own in the clip metadata
+_PLACED = ("object", "fill_index", "fill_ml", "amplitude_mm", "amplitude_is", "period_frames", "frames", "size", "fps",
+           "truth", "files")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -176,6 +183,28 @@ def _meta(args: argparse.Namespace, clip: SimulatedClip, seconds: float, peak_fl
     }
 
 
+def clip_meta(meta: dict[str, Any]) -> ClipMeta:
+    """The clip metadata file's content for a simulation described by ``meta`` (:func:`simulate`'s result)."""
+    size = meta["size"]
+    truth = dict(meta["truth"])
+    truth.update({k: meta[k] for k in ("center_xy", "axis_xy", "px_per_mm", "bulge_ratio")})
+    truth["file"] = TRUTH_NAME
+    return ClipMeta(
+        source="simulated",
+        video=VIDEO_NAME,
+        frames=meta["frames"],
+        fps=meta["fps"],
+        size=(size["width"], size["height"]),
+        period_frames=meta["period_frames"],
+        stimulus=ClipStimulus(amplitude_mm=meta["amplitude_mm"], amplitude_is=meta["amplitude_is"]),
+        labels=ClipLabels(object=meta["object"], fill_index=meta["fill_index"], fill_ml=meta["fill_ml"]),
+        truth=truth,
+        files={"video": VIDEO_NAME, "truth": TRUTH_NAME, "meta": META_NAME},
+        extra={"codec": meta["files"]["codec"],
+               **{k: v for k, v in meta.items() if k not in _PLACED and k not in truth}},
+    )
+
+
 def _missing_ancestors(folder: Path) -> list[Path]:
     missing = []
     while not folder.exists():
@@ -219,7 +248,7 @@ def simulate(args: argparse.Namespace) -> dict[str, Any]:
         verify_lossless(staging / VIDEO_NAME, clip.video)
         peak_flow = write_truth(staging / TRUTH_NAME, clip)
         meta = _meta(args, clip, seconds, peak_flow)
-        (staging / META_NAME).write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+        write_clip_meta(staging / META_NAME, clip_meta(meta))
         _move_into_place(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

@@ -29,6 +29,7 @@ from palpate.perception.classification import CrossValidationReport, TrainingSet
 from palpate.perception.tactile import HoleTracker, fit_calibration, grasp_feature_names, grasp_features
 from palpate.jsonable import to_json
 from palpate.policy.loop.rig import load_rig_config
+from palpate.policy.cli.arguments import rig_file
 from palpate.policy.cli.output import say
 from palpate.policy.cli.simulated_rig import mock_resources
 from palpate.policy.loop.schemas import run_program
@@ -65,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     demo.add_argument("--seed", type=int, default=3)
     demo.add_argument("--figure", type=Path, default=None, help="save a PNG of the track (like seed 001 Fig. 5)")
     coop = sub.add_parser("cooperative", help="the probe as cooperating schemas on the mock rig")
-    coop.add_argument("--rig", type=Path, default=None, help="mock rig config (default: the shipped mock rig)")
+    coop.add_argument("--rig", default=None,
+                      help="a shipped rig's name or a rig file with the mock gripper (default: the shipped mock rig)")
     coop.add_argument("--object", default=None, help="simulated object (default: the rig's)")
     coop.add_argument("--no-camera", action="store_true", help="a rig without cameras (touch only)")
     coop.add_argument("--no-touch", action="store_true", help="a rig without a tactile pad (vision and effort)")
@@ -166,7 +168,7 @@ def _plot_track(path: Path, truth: np.ndarray, tracks: dict[bool, np.ndarray]) -
 
 def _run_cooperative(args: argparse.Namespace) -> int:
     overrides = [] if args.object is None else [f"camera.synthetic.object={args.object}"]
-    cfg = load_rig_config(args.rig, overrides)
+    cfg = load_rig_config(rig_file(args.rig, "--rig"), overrides)
     res = mock_resources(cfg, vision=not args.no_camera, touch=not args.no_touch)
     stop = StopRequest()
     with graded_stop(stop, exit_process=True):

@@ -1,10 +1,19 @@
-"""``palpate train TABLE``: classifier + fill regressors, grouped cross-validation, Figs. 10 and 11."""
+"""``palpate train TABLE``: classifier + fill regressors, grouped cross-validation, Figs. 10 and 11.
+
+The model file also holds the training set's profile (per-class feature
+means and spread, the training frame sizes) that ``palpate classify``
+compares each input with.  A cross-validation over fewer than
+:data:`MIN_TRUSTED_GROUPS` held-out groups is warned about (stderr,
+``report.txt`` and ``report.json``'s ``warnings``): its accuracy is not
+to be trusted.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +28,7 @@ from palpate.perception.classification import (
 )
 from palpate.policy.trials.designs import PAPER_FILL_OBJECT
 from palpate.policy.trials.model_file import save_model
+from palpate.policy.trials.training_profile import TrainingProfile, clip_frame_size
 from palpate.perception.features import (
     DEFAULT_FEATURE_SET,
     FEATURE_SETS,
@@ -34,6 +44,12 @@ HELP = "train the material classifier and fill regressors on a batch table; repo
 
 #: kinds of the catalogue shown in the cups panel of Fig. 10
 _CUP_KINDS = ("cup", "can")
+#: fewest groups (trials, or videos of a single-trial class) a cross-validation holds out for its accuracy to be
+#: trusted: with fewer, each fold leaves out a large share of the data and the folds are too few to show the spread
+#: of the estimate (two groups give one train/test swap: 58 % on two classes is chance plus noise)
+MIN_TRUSTED_GROUPS = 5
+#: table columns that may hold a trial's frame size (cols, rows), px, in the order they are looked for
+_SIZE_COLUMNS = (("frame_cols", "frame_rows"), ("size.0", "size.1"), ("frame_size_px.0", "frame_size_px.1"))
 #: the forms of nu drawn in Fig. 11, with their table columns (read from the table whatever the feature set)
 _NU_FORMS = {"per frame (eq. 7)": NU_PER_FRAME, "cycle-averaged": NU_CYCLE_AVERAGED}
 
@@ -158,8 +174,45 @@ def _grouping_text(report) -> str:
     return "; ".join(parts)
 
 
+def group_warnings(report) -> list[str]:
+    """Warnings about a cross-validation too small to trust (empty when it held out enough groups)."""
+    if report.n_groups >= MIN_TRUSTED_GROUPS:
+        return []
+    chance = 100.0 / max(len(report.classes), 1)
+    return [f"the cross-validation held out only {report.n_groups} group(s) in {report.n_splits} fold(s): the "
+            f"accuracy {100 * report.accuracy:.0f} % is not trustworthy below {MIN_TRUSTED_GROUPS} groups "
+            f"(chance is {chance:.0f} % for {len(report.classes)} classes); record more trials"]
+
+
+def _row_frame_size(row: dict[str, str], root: Path) -> tuple[int, int] | None:
+    """A table row's frame size: from its columns, else from its trial's video under ``root``."""
+    for cols_key, rows_key in _SIZE_COLUMNS:
+        try:
+            cols, rows = int(float(row[cols_key])), int(float(row[rows_key]))
+        except (KeyError, TypeError, ValueError):
+            continue
+        if cols > 0 and rows > 0:
+            return cols, rows
+    if not row.get("trial_id"):
+        return None
+    return clip_frame_size(root / row["trial_id"])
+
+
+def training_frame_sizes(rows: list[dict[str, str]], table: Path) -> list[tuple[int, int]]:
+    """The distinct frame sizes ``(cols, rows)`` of the trials of a table; empty when none is known.
+
+    A size comes from the table's columns when it has them, else from the
+    trial's video in the dataset the table sits in (``palpate batch``'s
+    default ``DIR/table.csv``).  A table with some sizes unknown gives the
+    ones known.
+    """
+    sizes = {_row_frame_size(row, table.parent) for row in rows}
+    return sorted(s for s in sizes if s is not None)
+
+
 def _report_text(report, excluded: list[str], names: tuple[str, ...], standardize: bool,
-                 nu_rhos: dict[str, dict[str, float]], fill_object: str | None, fill_reason: str) -> str:
+                 nu_rhos: dict[str, dict[str, float]], fill_object: str | None, fill_reason: str,
+                 warnings: list[str] = ()) -> str:
     lines = [
         f"samples {report.n_samples}, cross-validation groups {report.n_groups}, folds {report.n_splits}",
         f"grouping: {_grouping_text(report)}",
@@ -181,6 +234,7 @@ def _report_text(report, excluded: list[str], names: tuple[str, ...], standardiz
     lines.append(f"Fig. 11 shows {fill_object} ({fill_reason})" if fill_object else f"no Fig. 11: {fill_reason}")
     if excluded:
         lines.append(f"left out {len(excluded)} trial(s): " + "; ".join(excluded))
+    lines.extend(f"warning: {w}" for w in warnings)
     return "\n".join(lines) + "\n"
 
 
@@ -217,8 +271,11 @@ def run(args: argparse.Namespace) -> int:
 
     report = cross_validate(x, labels, groups, feature_names=names, fill_levels=fill, settings=settings)
     model = fit_model(x, labels, feature_names=names, fill_levels=fill, settings=settings)
-    model_path = save_model(out / "model.npz", model)
-    text = _report_text(report, excluded, names, standardize, nu_rhos, fill_object, fill_reason)
+    sizes = training_frame_sizes(rows, table)
+    profile = TrainingProfile.fit(x, labels, feature_names=names, classes=model.classes, frame_sizes_px=sizes)
+    model_path = save_model(out / "model.npz", model, profile=profile)
+    warnings = group_warnings(report)
+    text = _report_text(report, excluded, names, standardize, nu_rhos, fill_object, fill_reason, warnings)
     (out / "report.txt").write_text(text, encoding="utf-8")
     plain = report.to_plain()
     plain.update({"features": list(names), "feature_set": args.features, "excluded": excluded,
@@ -226,9 +283,12 @@ def run(args: argparse.Namespace) -> int:
                   "settings": {"classifier": settings.classifier, "pca_components": settings.pca_components,
                                "standardize": standardize},
                   "pca_explained_variance": explained.tolist(), "fill_object": fill_object,
+                  "warnings": warnings, "training_frame_sizes_px": [list(s) for s in sizes],
                   "nu_fill_spearman": {k: {c: (None if math.isnan(v) else v) for c, v in d.items()}
                                        for k, d in nu_rhos.items()}})
     (out / "report.json").write_text(json.dumps(plain, indent=1), encoding="utf-8")
     print(text, end="")
     print(f"model {model_path}; figures and report in {out}")
+    for warning in warnings:
+        print(f"palpate train: warning: {warning}", file=sys.stderr)
     return 0

@@ -14,7 +14,7 @@ from palpate.perception.pipeline import AnalysisResult
 from palpate.perception.preprocess import clahe
 from palpate.perception.statistics import running_mean
 
-__all__ = ["write_analysis_figures", "flow_figure_frame"]
+__all__ = ["write_analysis_figures", "render_analysis_figures", "flow_figure_frame", "FIGURE_FILES"]
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +132,42 @@ def _fig_nu(plt, result: AnalysisResult, path: Path) -> None:
     ax.set_title("Fig. 9: visual compressibility ratio" + ("" if result.periodic else " (not periodic)"))
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+#: file names of Figs 5-9, in order
+FIGURE_FILES = ("fig5_flow.png", "fig6_slice.png", "fig7_fields.png", "fig8_running.png", "fig9_nu.png")
+
+
+def render_analysis_figures(result: AnalysisResult, settings_filter=None) -> list[tuple[str, bytes]]:
+    """Figs 5-9 as PNG bytes in memory (for pages that embed them), named as :data:`FIGURE_FILES`.
+
+    Parameters
+    ----------
+    result : AnalysisResult
+    settings_filter : FilterSettings, optional
+        Filter of the Fig. 6 slices (default: Table I values).
+    """
+    import io
+
+    matplotlib = require_extra("matplotlib", "figures", "figures")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from palpate.perception.matched_filter import FilterSettings
+
+    drawers = (
+        lambda buf: _fig_flow(plt, result, buf),
+        lambda buf: _fig_slice(plt, result, buf, settings_filter or FilterSettings()),
+        lambda buf: _fig_fields(plt, result, buf),
+        lambda buf: _fig_running(plt, result, buf),
+        lambda buf: _fig_nu(plt, result, buf),
+    )
+    out = []
+    for name, draw in zip(FIGURE_FILES, drawers):
+        buf = io.BytesIO()
+        draw(buf)  # savefig writes PNG to a file object (matplotlib's default format)
+        out.append((name, buf.getvalue()))
+    return out
 
 
 def write_analysis_figures(result: AnalysisResult, out_dir: str | Path, settings_filter=None) -> list[Path]:

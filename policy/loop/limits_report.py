@@ -9,6 +9,10 @@ never given: it is false whenever anything tripped or went beyond a limit.
 
 Units: openings and squeeze depths in mm, speeds in mm/s, time in s on the
 actuator's clock, effort in ``effort_unit``.
+
+:func:`dry_run_lines` says, before a dry run, which numbers are the rig
+file's own (its limits in its units) and which come from the simulated
+world the dry run runs in (the object, and the mock gripper's efforts in N).
 """
 
 from __future__ import annotations
@@ -17,13 +21,14 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from palpate.actuators.limits import GuardedActuator, LimitEvent, SafetyLimits
 from palpate.actuators.trace import Trace
 
-__all__ = ["LimitsReport", "limits_report"]
+__all__ = ["LimitsReport", "limits_report", "dry_run_lines"]
 
 
 @dataclass(frozen=True)
@@ -185,3 +190,79 @@ def limits_report(actuator: GuardedActuator, contact_mm: float | None, traces: S
         violations=[_words(e) for e in trips + exceedances]
         + ([f"{actuator.events_dropped} further events not kept"] if actuator.events_dropped else []),
     )
+
+
+# --------------------------------------------------------------------------- what a dry run uses
+
+
+def _own_gripper_line(own: Any) -> str | None:
+    """The rig file's gripper range and effort cap in its own units, as far as its driver's config says them."""
+    settings = own.actuator.settings
+    parts = []
+    window = getattr(settings, "opening_window_mm", None)
+    if window is not None:
+        parts.append(f"opening range {window[0]:g}..{window[1]:g} mm (opening_window_mm)")
+    cap = getattr(settings, "effort_cap", None)
+    if cap is not None and getattr(cap, "value", None) is not None:
+        parts.append(f"effort cap {cap.value:g} {cap.unit} ({cap.key}: {cap.note})" if cap.note
+                     else f"effort cap {cap.value:g} {cap.unit} ({cap.key})")
+    if not parts:
+        return None
+    return f"  gripper {own.actuator.driver}: " + "; ".join(parts)
+
+
+def dry_run_lines(own: Any, simulated: Any, *, source: str) -> list[str]:
+    """What a dry run takes from the rig file and what from the mock world, in words with units.
+
+    Parameters
+    ----------
+    own : RigConfig
+        The rig file as loaded (its limits in its own effort unit, e.g. mA).
+    simulated : RigConfig
+        What the dry run runs (:func:`palpate.policy.cli.cmd_probe.dry_run_config`):
+        the mock gripper, camera and clock with the file's limits and motion.
+    source : str
+        Where the rig file is, for the first line.
+
+    Returns
+    -------
+    list of str
+        Lines for the terminal: the file's limits and gripper settings with
+        their units, then the numbers that come from the simulated world
+        (the object, the mock's efforts in N and its decision rules when the
+        file's efforts are in another unit).
+    """
+    unit, sim_unit = own.limits.effort_unit, simulated.limits.effort_unit
+    scene = simulated.camera.settings
+    lines = [
+        f"dry run of rig {own.name} ({source}) on the mock rig: a simulated gripper, camera and clock; nothing "
+        "real moves",
+        f"from your rig file (every command is checked against these, in its units; efforts in {unit}):",
+        *(f"  {line}" for line in own.limits.describe()),
+    ]
+    gripper = _own_gripper_line(own)
+    if gripper is not None:
+        lines.append(gripper)
+    contact, window = own.probe.contact, own.probe.window
+    period = f"{window.period_frames:g} frames" if window.period_frames is not None else f"{window.period_s:g} s"
+    lines.append(f"  motion: contact search at {contact.close_speed_mm_s:g} mm/s, squeezes "
+                 f"{own.probe.ramp.amplitude_start_mm:g}..{own.probe.ramp.amplitude_max_mm:g} mm deep, "
+                 f"{window.cycles} cycles of {period} at {own.camera.fps:g} Hz")
+    lines.append(f"  efforts: contact when effort rises {contact.effort_threshold:g} {unit}, lifting needs "
+                 f"{own.decision.lift_effort:g} {unit}")
+    lines.append("from the mock world (simulated, not your rig):")
+    obj = getattr(scene, "object", None)
+    size = getattr(getattr(scene, "scene", None), "size", None)
+    camera = f"synthetic camera {size[0]}x{size[1]} px" if size is not None else "synthetic camera"
+    lines.append(f"  object {obj} (a simulated object of the catalogue), {camera}, {simulated.clock} clock")
+    if unit == sim_unit:
+        lines.append(f"  the mock gripper's efforts are in {sim_unit} like your file's: your effort limits, "
+                     "thresholds and decision rules are used as they are")
+    else:
+        lines.append(
+            f"  the mock gripper measures effort in {sim_unit}, not {unit}: during the dry run the effort numbers "
+            f"are the mock's: max effort {simulated.limits.max_effort:g} {sim_unit}, contact when effort rises "
+            f"{simulated.probe.contact.effort_threshold:g} {sim_unit}, lifting needs "
+            f"{simulated.decision.lift_effort:g} {sim_unit}, and its decision rules; the forces, efforts and "
+            f"stiffness a dry run reports are the simulated object's, in {sim_unit}")
+    return lines

@@ -31,7 +31,7 @@ guard's thread through the same release, which runs once.  Either way the
 ``finally`` opens the gripper to the contact opening or wider, turns torque
 off, closes the camera and writes the stop record (once, with the exit code
 the process ends with), each step tried even when another fails.  The
-approach (contact search) is traced and saved (``approach.npz``) like a window.
+approach (contact search) is traced and saved (``approach.trace.csv``) like a window.
 """
 
 from __future__ import annotations
@@ -85,8 +85,10 @@ from palpate.policy.loop.window import (
     analyze_window,
     observation,
     period_of,
+    window_clip_meta,
 )
 from palpate.sensing.base import FrameSource
+from palpate.sensing.clip_meta import ClipLabels, ClipMeta
 
 __all__ = ["StopRequest", "graded_stop", "DryRunCheck", "ProbeResult", "WindowLine", "LimitsReport", "run_probe", "WindowLoop",
            "WindowOutcome", "amplitude_ceiling", "press_ceiling"]
@@ -506,23 +508,34 @@ class _Probe:
     def _save_window(self, rec: WindowRecording, **payload: Any) -> None:
         self.traces.append(rec.trace)
         label = "reference" if rec.index < 0 else f"window_{rec.index:03d}"
-        name = None
+        name = files = None
         if self.writer is not None:
-            name = self.writer.save_arrays(label, **rec.arrays())
+            scene = self.cfg.camera.settings  # a simulated scene names what it films: the truth's labels
+            labels = ClipLabels(object=getattr(scene, "object", None), fill_index=getattr(scene, "fill", None))
+            meta = window_clip_meta(rec, payload.get("trials"), extra={"phase": label}, labels=labels)
+            files = self.writer.save_recording(label, trace=rec.trace, effort_unit=self.rig.actuator.effort_unit,
+                                               meta=meta, frames=rec.frames, frame_t=rec.frame_t,
+                                               frame_index=rec.frame_index, fps=meta.fps or self.rig.camera.fps)
+            name = files["meta"]
         self._event(
-            "reference" if rec.index < 0 else "window", index=rec.index, file=name, complete=rec.complete,
+            "reference" if rec.index < 0 else "window", index=rec.index, file=name, files=files,
+            complete=rec.complete,
             amplitude_mm=rec.amplitude_mm, period_s=rec.period_s, cycles=rec.cycles, frames=len(rec.frames),
             peak_effort=rec.peak_effort, rest_effort=rec.rest_effort, rest_opening_mm=rec.rest_opening_mm, **payload,
         )
 
     def _save_approach(self, ended: str) -> None:
-        """``approach.npz`` (the named Trace columns) and an ``approach`` event saying how the search ended."""
+        """``approach.trace.csv`` (the named Trace columns) and an ``approach`` event saying how the search ended."""
         self.traces.append(self.approach)
-        name = None
+        name = files = None
         if self.writer is not None:
-            name = self.writer.save_arrays("approach", **self.approach.to_arrays("trace"))
+            files = self.writer.save_recording("approach", trace=self.approach,
+                                               effort_unit=self.rig.actuator.effort_unit,
+                                               meta=ClipMeta(source="probe", extra={"phase": "approach",
+                                                                                    "ended": ended}))
+            name = files["meta"]
         last = self.approach[-1] if len(self.approach) else None
-        self._event("approach", file=name, setpoints=len(self.approach), ended=ended,
+        self._event("approach", file=name, files=files, setpoints=len(self.approach), ended=ended,
                     last_opening_mm=None if last is None else last.opening_mm,
                     last_effort=None if last is None else last.effort)
 
@@ -533,10 +546,11 @@ class _Probe:
             raise OperatorStopError(f"operator stop before the start ({self.stop.describe()})")
         info = motion.connect()
         res.device = to_plain(info)
+        rig.camera.open()  # before the start record, which holds what the camera reported back
+        res.device["camera"] = rig.camera_info()
         self.write_start()
         for line in cfg.limits.describe():
             _log.info(line)
-        rig.camera.open()
         motion.enable()
         ended = "interrupted"
         try:
@@ -577,8 +591,10 @@ class _Probe:
         finally:
             self.traces.append(self.grip.trace)
             if self.writer is not None:
-                name = self.writer.save_arrays("grip_check", **self.grip.trace.to_arrays("trace"))
-                self._event("grip_check", file=name, **self.grip.to_plain())
+                files = self.writer.save_recording("grip_check", trace=self.grip.trace,
+                                                   effort_unit=self.rig.actuator.effort_unit,
+                                                   meta=ClipMeta(source="probe", extra={"phase": "grip_check"}))
+                self._event("grip_check", file=files["meta"], files=files, **self.grip.to_plain())
         self.result.grip_check = self.grip
         if self.grip.damage_kind is not None:
             self.result.reason = self.grip.damage_reason

@@ -4,11 +4,18 @@ Layout of a run folder::
 
     <out>/<YYYYmmdd-HHMMSS>-<label>/
         records.jsonl        one JSON object per line, flushed and fsynced
-        approach.npz         the contact search's trace (saved whatever ended it)
-        reference.npz        the still window (jaws held at contact)
-        window_000.npz       frames, timestamps and actuator trace of window 0
+        approach.trace.csv   the contact search's trace (saved whatever ended it) ...
+        approach.yaml        ... and its metadata
+        reference.*          the still window (jaws held at contact), files as a window's
+        window_000.mkv       frames of window 0 (FFV1 lossless, 8-bit grey or colour)
+        window_000.frames.csv  frame counter and time stamp of each frame
+        window_000.trace.csv   actuator trace (named columns with units)
+        window_000.yaml      the window's clip metadata (period, fps, gain, stimulus, files)
         ...
-        grip_check.npz       the grip check's trace
+        grip_check.trace.csv, grip_check.yaml   the grip check's trace
+
+(:mod:`palpate.policy.loop.recording` writes and reads these; runs written
+before hold one ``.npz`` per phase instead, still read.)
 
 The first record is ``start`` (resolved config, package versions, git
 commit, seed, device model and firmware, limits), then ``event`` records in
@@ -19,9 +26,10 @@ still window), ``reference_analysis``, ``ramp`` (one per gain tried),
 ``geometry``, ``statistics_restarted``, ``grip_check``), and last ``stop``
 (status, exit code, reason, result) written on every exit path, once,
 with the exit code the process ends with (the shutdown guard may write it
-from its own thread: writes are serialised).  Array data of a window is written to its ``.npz`` first
-(to a temporary name, then renamed), so a record never names a file that
-is not complete.  A run killed halfway is readable up to its last full
+from its own thread: writes are serialised).  The files of a phase are written first
+(each to a temporary name, then renamed; the metadata last) and the record
+names them after (``file``: the metadata file, ``files``: every file by
+role), so a record never names a file that is not complete.  A run killed halfway is readable up to its last full
 line: :func:`read_run` ignores a torn final line and reports that the stop
 record is missing.
 """
@@ -38,7 +46,7 @@ import re
 import subprocess
 import sys
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -46,9 +54,12 @@ from typing import Any
 
 import numpy as np
 
+from palpate.actuators.trace import Trace
 from palpate.errors import UserError
 from palpate.atomic import atomic_write_bytes
 from palpate.jsonable import to_json
+from palpate.policy.loop.recording import LEGACY_SUFFIX, read_window, write_recording
+from palpate.sensing.clip_meta import ClipMeta
 
 __all__ = ["RunWriter", "RunRecords", "read_run", "environment_info"]
 
@@ -133,6 +144,9 @@ class RunWriter:
         self._lock = threading.RLock()  # the loop and the shutdown guard may both write
         self.stopped = False
         self.exit_code: int | None = None  # of the stop record, once written
+        #: called with each record (its JSON form, a dict) after it is on disk; a failing listener is logged, never
+        #: raised: a live view must not stop a probe
+        self.listeners: list[Callable[[dict[str, Any]], None]] = []
 
     def _now(self) -> float:
         return float(self._clock()) if self._clock is not None else _dt.datetime.now(_dt.timezone.utc).timestamp()
@@ -149,12 +163,23 @@ class RunWriter:
             if self.stopped:
                 _log.warning("run %s: %s record after the stop record, not written", self.path, kind)
                 return
-            record = {"kind": kind, "seq": self._count, "t": self._now(), **payload}
-            line = json.dumps(to_json(record), allow_nan=False)
+            record = to_json({"kind": kind, "seq": self._count, "t": self._now(), **payload})
+            line = json.dumps(record, allow_nan=False)
             self._file.write(line + "\n")
             self._file.flush()
             os.fsync(self._file.fileno())
             self._count += 1
+        self._notify(record)
+
+    def _notify(self, record: dict[str, Any]) -> None:
+        """Give a written record to every listener; an exception of one is logged and the others still run."""
+        for listener in list(self.listeners):
+            try:
+                listener(record)
+            except Exception as exc:  # noqa: BLE001 - a viewer's failure must never end the run
+                _log.warning("run %s: listener %r failed on a %s record: %s", self.path, listener,
+                             record.get("event", record.get("kind")), exc)
+                _log.debug("listener failure", exc_info=True)
 
     def start(self, *, config: Mapping[str, Any], seed: int | None, device: Mapping[str, Any], **extra: Any) -> None:
         """The start record: resolved config, versions, git commit, seed, device model and firmware."""
@@ -164,8 +189,26 @@ class RunWriter:
         """An ``event`` record (``contact``, ``window``, ``ramp``, ...)."""
         self.write("event", event=event, **payload)
 
+    def save_recording(self, name: str, *, trace: Trace, effort_unit: str, meta: ClipMeta | None = None,
+                       frames: Any = (), frame_t: Any = (), frame_index: Any = (),
+                       fps: float | None = None) -> dict[str, str]:
+        """Write one phase's files completely (see :func:`palpate.policy.loop.recording.write_recording`).
+
+        Returns
+        -------
+        dict of str
+            File names by role; ``["meta"]`` is the one a record's ``file`` names.
+        """
+        return write_recording(self.path, _slug(name), trace=trace, effort_unit=effort_unit,
+                               meta=meta if meta is not None else ClipMeta(source="probe"), frames=frames,
+                               frame_t=frame_t, frame_index=frame_index, fps=fps)
+
     def save_arrays(self, name: str, **arrays: np.ndarray) -> str:
-        """Write ``name.npz`` completely (temporary file, then rename); returns the file name."""
+        """Write ``name.npz`` completely (temporary file, then rename); returns the file name.
+
+        The format of runs before :meth:`save_recording` (kept to write test
+        fixtures of old runs and for arrays that are not a recorded phase).
+        """
         final = self.path / f"{_slug(name)}.npz"
         atomic_write_bytes(final, lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
         return final.name
@@ -226,9 +269,18 @@ class RunRecords:
         return [e for e in self.events if e.get("event") == event]
 
     def arrays(self, file_name: str) -> dict[str, np.ndarray]:
-        """Arrays of an ``.npz`` named in a record (no pickles are loaded)."""
-        with np.load(self.path / file_name, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+        """A phase named in a record as the old ``.npz`` arrays (no pickles are loaded).
+
+        Keys ``frames``, ``frame_t``, ``frame_index``, ``trace.<column>``,
+        ``peak_effort``, whatever the phase's format; prefer
+        :func:`palpate.policy.loop.recording.read_window`.
+        """
+        if file_name.endswith(LEGACY_SUFFIX):
+            with np.load(self.path / file_name, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        rec = read_window(self.path, file_name)
+        return {"frames": rec.frames, "frame_t": rec.frame_t, "frame_index": rec.frame_index,
+                **rec.trace.to_arrays("trace"), "peak_effort": rec.peak_effort}
 
 
 def read_run(path: str | Path) -> RunRecords:

@@ -27,7 +27,8 @@ from palpate.clock import Clock
 from palpate.actuators.limits import EffortCap, GuardedActuator, SafetyLimits, effort_cap_problem
 from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings
 from palpate.config import FieldError, Validated, load_config, parse_config, sections_field
-from palpate.sensing.base import FrameSource
+from palpate.sensing.base import FrameSource, ReportsSettings
+from palpate.sensing.errors import SourceError
 
 _log = logging.getLogger(__name__)
 
@@ -45,6 +46,7 @@ __all__ = [
     "RigConfig",
     "Rig",
     "release_safely",
+    "camera_record",
     "build_rig",
     "build_clock",
     "load_rig_config",
@@ -379,6 +381,40 @@ class Rig:
         """
         return release_safely(self.actuator, [("camera", self.camera)], opening_mm=opening_mm,
                               log_as=f"rig {self.config.name}")
+
+    def camera_info(self) -> dict[str, Any]:
+        """What the camera reports about its settings, for the run's start record (see :func:`camera_record`)."""
+        return camera_record(self.camera, self.config.camera.source)
+
+
+def camera_record(camera: FrameSource, source: str | None = None) -> dict[str, Any]:
+    """The camera's part of a run's device info: each setting asked for and what the camera reported back.
+
+    A source that can say (:class:`~palpate.sensing.base.ReportsSettings`:
+    the OpenCV camera, the synthetic camera) gives its
+    :class:`~palpate.sensing.base.CameraReport` (``settings`` by name with
+    ``requested``, ``reported`` and ``status``, and the ``refused`` ones
+    listed); it is read back now, so call it once the camera is open.  Any
+    other source gives its driver name, class and nominal rate.
+
+    Parameters
+    ----------
+    camera : FrameSource
+    source : str, optional
+        The rig's ``camera.source`` (recorded when the camera cannot say).
+
+    Returns
+    -------
+    dict
+        Plain values (JSON-ready but for NaN, which the run writer turns into null).
+    """
+    if isinstance(camera, ReportsSettings):
+        try:
+            return camera.camera_report().to_plain()
+        except SourceError as exc:  # not opened yet: said in the record, not hidden
+            _log.warning("camera report failed: %s", exc)
+            return {"source": source, "class": type(camera).__qualname__, "report_error": str(exc)}
+    return {"source": source, "class": type(camera).__qualname__, "fps": float(getattr(camera, "fps", float("nan")))}
 
 
 def release_safely(

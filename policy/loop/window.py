@@ -43,8 +43,11 @@ from palpate.policy.loop.contact import Contact, settle, settled
 from palpate.policy.loop.damage import check_rest, crushed
 from palpate.policy.loop.errors import DamageError
 from palpate.policy.loop.ramp import Observation
+from palpate.policy.loop.recording import grey_float
 from palpate.policy.loop.rig import DamageSettings, WindowSettings
 from palpate.sensing.base import FrameSource
+from palpate.sensing.clip_meta import ClipGeometry, ClipLabels, ClipMeta, ClipStimulus
+from palpate.sensing.video_writer import to_uint8
 
 __all__ = [
     "WindowRecording",
@@ -54,6 +57,9 @@ __all__ = [
     "analyze_window",
     "observation",
     "period_of",
+    "analysis_period",
+    "video_phase",
+    "window_clip_meta",
 ]
 
 _log = logging.getLogger(__name__)
@@ -74,8 +80,9 @@ class WindowRecording:
         Commanded squeeze amplitude (mm) and period (s).
     cycles : int
         Commanded number of cycles.
-    frames : list of ndarray, each (rows, cols) float32
-        One grey frame per tick.
+    frames : list of ndarray, each (rows, cols) uint8, or (rows, cols, 3) uint8 BGR
+        One frame per tick, as the camera gave it rounded to 8-bit levels (the
+        form it is stored in, so a replay analyses the same frames).
     frame_t : list of float
         Capture times, s on the rig clock.
     frame_index : list of int
@@ -90,6 +97,10 @@ class WindowRecording:
         Measured opening at contact after the window, mm.
     complete : bool
         Whether every cycle was recorded.
+    clipped_pixels : int
+        Pixels of float frames outside 0..255 that the rounding to 8 bits clipped.
+    camera_dtype : str
+        The dtype the camera delivered (``uint8``: stored exactly).
     """
 
     index: int
@@ -104,15 +115,18 @@ class WindowRecording:
     rest_effort: float = math.nan
     rest_opening_mm: float = math.nan
     complete: bool = False
+    clipped_pixels: int = 0
+    camera_dtype: str = ""
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything as arrays (for the run folder's ``window_NNN.npz``).
+        """Everything as arrays: the old ``window_NNN.npz`` form (runs now store the files of
+        :mod:`palpate.policy.loop.recording`; grey float32 frames here).
 
         ``frames (n, rows, cols) float32``, ``frame_t (n,)`` s,
         ``frame_index (n,)``, ``trace.<column> (m,)`` (one array per
         :class:`~palpate.actuators.trace.Trace` column), ``peak_effort (cycles,)``.
         """
-        frames = np.stack(self.frames).astype(np.float32) if self.frames else np.zeros((0, 0, 0), np.float32)
+        frames = grey_float(np.stack(self.frames)) if self.frames else np.zeros((0, 0, 0), np.float32)
         return {
             "frames": frames,
             "frame_t": np.asarray(self.frame_t, dtype=float),
@@ -230,7 +244,11 @@ class WindowRecorder:
     def _grab(self, _t: float) -> None:
         frame = self.camera.read()
         rec = self.recording
-        rec.frames.append(np.asarray(frame.image, dtype=np.float32))
+        image = np.asarray(frame.image)
+        if image.dtype != np.uint8:
+            rec.clipped_pixels += int(np.count_nonzero((image < -0.5) | (image > 255.5)))
+        rec.camera_dtype = str(image.dtype)
+        rec.frames.append(to_uint8(image))
         rec.frame_t.append(float(frame.t))
         rec.frame_index.append(int(frame.index))
 
@@ -301,7 +319,7 @@ class WindowAnalysis:
         return out
 
 
-def _video_phase(rec: WindowRecording, achieved: StimulusEstimate) -> float | None:
+def video_phase(rec: WindowRecording, achieved: StimulusEstimate) -> float | None:
     """The achieved squeeze's phase referred to the window's first video frame, rad.
 
     The estimate's model is ``offset + r cos(2 pi (t - t0) / T - phase)`` with
@@ -315,6 +333,87 @@ def _video_phase(rec: WindowRecording, achieved: StimulusEstimate) -> float | No
         return None
     t0 = rec.trace[0].t_s
     return achieved.phase_rad - 2.0 * math.pi * (float(rec.frame_t[0]) - t0) / achieved.period_s
+
+
+def analysis_period(rec: WindowRecording, achieved: StimulusEstimate | None) -> tuple[float, str]:
+    """The period the analysis uses, frames, and where it came from.
+
+    The achieved period (measured openings) when it is within 25 % of the
+    commanded one, else the commanded; times the measured frame rate.
+    """
+    fps = rec.measured_fps
+    if not math.isfinite(fps):
+        fps = 1.0 / rec.period_s  # degenerate; perception will refuse the clip
+    if achieved is not None and abs(achieved.period_s - rec.period_s) < 0.25 * rec.period_s:
+        return achieved.period_s * fps, "achieved (measured openings)"
+    return rec.period_s * fps, "commanded (achieved stimulus not measurable)"
+
+
+def whole_cycle_frames(rec: WindowRecording, period_frames: float) -> int:
+    """Frames of the window's whole cycles at ``period_frames`` (at least 1)."""
+    return max(int(math.floor(rec.cycles * period_frames + 1e-6)), 1)
+
+
+def window_clip_meta(rec: WindowRecording, trials: list[dict] | None = None, *,
+                     extra: dict[str, object] | None = None, labels: ClipLabels | None = None) -> ClipMeta:
+    """The clip metadata of a recorded window (``palpate analyze RUN/window_NNN.mkv`` reads it).
+
+    Parameters
+    ----------
+    rec : WindowRecording
+    trials : list of dict, optional
+        The loop's analyses of the window (``gain``, ``analysis`` summary), last one used:
+        its gain, period and geometry are the clip's.
+    extra : dict, optional
+        Added to the metadata's ``extra`` (the loop's verdicts on the window).
+    labels : ClipLabels, optional
+        What is filmed, where known (a simulated scene's object and fill level).
+    """
+    moving = rec.index >= 0 and rec.amplitude_mm > 0 and len(rec.trace) >= 8 and bool(rec.frames)
+    achieved = achieved_stimulus(rec) if moving else None
+    last = (trials or [{}])[-1]
+    analysis = last.get("analysis") or {}
+    if analysis.get("period_frames"):
+        period_frames = float(analysis["period_frames"])
+    elif rec.frames:
+        period_frames = analysis_period(rec, achieved)[0]
+    else:
+        period_frames = None
+    fps = rec.measured_fps
+    geometry = ClipGeometry(
+        center_xy=tuple(analysis["center_xy"]) if analysis.get("center_xy") else None,
+        axis_xy=tuple(analysis["axis_xy"]) if analysis.get("axis_xy") else None,
+        roi_xywh=tuple(int(v) for v in analysis["roi_xywh"]) if analysis.get("roi_xywh") else None,
+    )
+    phase = video_phase(rec, achieved) if achieved is not None else None
+    if rec.clipped_pixels:
+        total = sum(f.size for f in rec.frames) or 1
+        _log.warning("window %d: %d of %d pixel values were outside 0..255 and clipped when stored as 8 bits",
+                     rec.index, rec.clipped_pixels, total)
+    whole = whole_cycle_frames(rec, period_frames) if period_frames and rec.index >= 0 else None
+    return ClipMeta(
+        source="probe",
+        fps=fps if math.isfinite(fps) else None,
+        analysis_frames=min(whole, len(rec.frames)) if whole else None,
+        period_frames=period_frames if period_frames and math.isfinite(fps) else None,
+        period_s=None if period_frames and math.isfinite(fps) else rec.period_s,
+        gain=float(last["gain"]) if last.get("gain") is not None else None,
+        stimulus=ClipStimulus(
+            amplitude_mm=rec.amplitude_mm, amplitude_is="commanded", cycles=rec.cycles,
+            achieved_amplitude_mm=None if achieved is None else float(achieved.amplitude_mm),
+            phase_rad=None if phase is None or not math.isfinite(phase) else float(phase),
+        ),
+        geometry=geometry,
+        labels=labels if labels is not None else ClipLabels(),
+        extra={
+            "window": rec.index, "commanded_period_s": rec.period_s, "complete": rec.complete,
+            "peak_effort": [float(v) for v in rec.peak_effort], "rest_effort": rec.rest_effort,
+            "rest_opening_mm": rec.rest_opening_mm,
+            "quantisation": {"camera_dtype": rec.camera_dtype or None, "stored": "uint8, rounded to nearest",
+                             "clipped_pixels": rec.clipped_pixels},
+            **(extra or {}),
+        },
+    )
 
 
 def analyze_window(
@@ -346,17 +445,10 @@ def analyze_window(
         When the window is too short for perception.
     """
     achieved = achieved_stimulus(rec) if achieved is None else achieved
-    fps = rec.measured_fps
-    if not math.isfinite(fps):
-        fps = 1.0 / rec.period_s  # degenerate; perception will refuse the clip
-    if achieved is not None and abs(achieved.period_s - rec.period_s) < 0.25 * rec.period_s:
-        period_frames, source = achieved.period_s * fps, "achieved (measured openings)"
-    else:
-        period_frames, source = rec.period_s * fps, "commanded (achieved stimulus not measurable)"
-    video = np.stack(rec.frames).astype(np.float32)
-    whole = int(math.floor(rec.cycles * period_frames + 1e-6))
-    video = video[: max(whole, 1)]
-    phase = _video_phase(rec, achieved) if achieved is not None else None
+    period_frames, source = analysis_period(rec, achieved)
+    video = grey_float(np.stack(rec.frames))
+    video = video[: whole_cycle_frames(rec, period_frames)]
+    phase = video_phase(rec, achieved) if achieved is not None else None
     result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase, **(geometry or {}))
     low, high = GREY_RANGE
     filtered = result.filtered

@@ -197,7 +197,7 @@ def _part_path(parts: Path, trial_id: str) -> Path:
 def _fingerprint(trial: Trial, settings_plain: object, version: str) -> str:
     stat = trial.video.stat()
     digest = hashlib.sha256()
-    digest.update((trial.folder / LABELS_FILE).read_bytes())
+    digest.update((trial.labels_path or trial.folder / LABELS_FILE).read_bytes())
     digest.update(json.dumps([str(trial.video.name), stat.st_size, stat.st_mtime_ns, settings_plain, version],
                              sort_keys=True, default=str).encode())
     return digest.hexdigest()

@@ -3,14 +3,18 @@
 Layout
 ------
 A dataset is a folder; each trial is a sub-folder (at any depth; hidden
-folders such as batch results are ignored) holding one video and a
-``labels.yaml``::
+folders such as batch results are ignored) holding one video and its
+labels, either in the clip's metadata file (``<clip>.yaml`` with a
+``labels`` section, :mod:`palpate.sensing.clip_meta`; what ``palpate
+dataset generate`` writes) or in a ``labels.yaml`` (hand-written for real
+recordings, and what datasets generated before hold; it wins when both
+are there)::
 
     DATASET/
       C2_fill3_trial1/
         video.avi            # any video palpate can read (lossless AVI from the simulator)
-        labels.yaml
-      my_cup/take_07/        # real recordings: any folder names, same two files
+        video.yaml           # the clip's metadata: period, fps, labels (object, trial, fill), annotation, truth
+      my_cup/take_07/        # real recordings: any folder names, a video and its labels
         take_07.mp4
         labels.yaml
 
@@ -32,17 +36,26 @@ folders such as batch results are ignored) holding one video and a
       axis_xy: [0.0, 1.0]         # a
       roi_xywh: [250, 160, 140, 160]
 
-A run folder written by ``palpate probe`` (``records.jsonl`` and
-``window_NNN.npz``, see :mod:`palpate.policy.loop.records`) is a trial too when
+A run folder written by ``palpate probe`` (``records.jsonl`` and the
+windows' files, see :mod:`palpate.policy.loop.records`) is a trial too when
 a ``labels.yaml`` is added to it; ``period_frames``, ``fps`` and ``video``
 may then be left out: the frames, period and gain are those of the run's
-last accepted window (:func:`read_probe_window`).
+last accepted window (:func:`read_probe_window`; the period the loop
+analysed it at, from the window's metadata).
 
 :func:`generate_dataset` builds a design of :mod:`palpate.policy.trials.designs`
 from the simulator (the paper's Sect. VI-B experiment, 59 videos, or a
 balanced one with every object in the same number of trials); it writes
-each video first and ``labels.yaml`` last (atomically), so a folder with
-labels is complete and an interrupted generation resumes where it stopped.
+each video first and its metadata ``video.yaml`` last (atomically), so a
+folder with labels is complete and an interrupted generation resumes where
+it stopped.
+
+In a clip's metadata the trial's labels map as: ``labels.object``,
+``labels.trial``, ``labels.take``, ``labels.fill_index``,
+``labels.fill_ml``; ``period_frames`` (or ``period_s``) and ``fps``;
+``video``; ``source``; ``stimulus.amplitude_mm``; ``geometry`` (the
+annotation); ``extra.pose``, ``extra.lighting``, ``extra.seed``,
+``extra.drive_stiffness_n_per_mm``; ``notes``.
 """
 
 from __future__ import annotations
@@ -63,6 +76,17 @@ from palpate.atomic import atomic_write_text
 from palpate.config import ConfigError, Validated, load_config
 from palpate.jsonable import to_plain
 from palpate.policy.loop.records import RECORDS_FILE, read_run
+from palpate.policy.loop.recording import read_window
+from palpate.sensing.clip_meta import (
+    ClipGeometry,
+    ClipLabels,
+    ClipMeta,
+    ClipStimulus,
+    is_clip_meta,
+    meta_path_for,
+    read_clip_meta,
+    write_clip_meta,
+)
 from palpate.policy.trials.designs import DEFAULT_BALANCED_TRIALS, DESIGNS, PAPER_DESIGN, paper_row
 
 __all__ = [
@@ -80,6 +104,9 @@ __all__ = [
     "read_probe_window",
     "load_labels",
     "write_labels",
+    "labels_from_clip",
+    "trial_clip_meta",
+    "labels_file",
     "generate_dataset",
     "planned_trials",
 ]
@@ -87,6 +114,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 LABELS_FILE = "labels.yaml"
+#: the video file name of a generated trial (its metadata is ``video.yaml``)
+GENERATED_VIDEO = "video.avi"
 #: file suffixes taken for videos when ``labels.video`` is not given
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".m4v")
 #: the seven object types of the paper's Sect. VI-B
@@ -208,6 +237,7 @@ class Trial:
     folder: Path
     video: Path
     labels: TrialLabels
+    labels_path: Path | None = None  #: the file the labels came from (``labels.yaml`` or the clip's metadata)
 
     @property
     def is_probe_run(self) -> bool:
@@ -235,6 +265,66 @@ def write_labels(folder: Path, labels: TrialLabels) -> Path:
     path = folder / LABELS_FILE
     atomic_write_text(path, yaml.safe_dump(plain, sort_keys=False))
     return path
+
+
+def labels_from_clip(meta: ClipMeta, path: Path) -> TrialLabels:
+    """A trial's labels from a clip's metadata (read from ``path``; the mapping is in the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        When the metadata lacks the object or trial, or a value is out of range (naming ``path``).
+    """
+    if not _labelled(meta):
+        raise ConfigError(f"{path}: labels.object and labels.trial are required for a trial")
+    extra = meta.extra
+    g = meta.geometry
+    source = {"simulated": "simulated", "probe": "probe"}.get(meta.source, "recorded")
+    try:
+        return TrialLabels(
+            object=meta.labels.object,
+            trial=meta.labels.trial,
+            take=meta.labels.take,
+            period_frames=meta.stimulus_period_frames,
+            fps=meta.fps,
+            fill_index=meta.labels.fill_index,
+            fill_ml=meta.labels.fill_ml,
+            video=meta.video,
+            source=source,
+            amplitude_mm=meta.stimulus.amplitude_mm or None,
+            drive_stiffness_n_per_mm=extra.get("drive_stiffness_n_per_mm"),
+            seed=extra.get("seed"),
+            pose=Pose(**(extra.get("pose") or {})),
+            lighting=Lighting(**(extra.get("lighting") or {})),
+            geometry=Geometry(center_xy=g.center_xy, axis_xy=g.axis_xy, roi_xywh=g.roi_xywh),
+            notes=meta.notes,
+        )
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{path}: not the labels of a trial ({str(exc).splitlines()[0]})") from None
+
+
+def _labelled(meta: ClipMeta) -> bool:
+    return bool(meta.labels.object) and meta.labels.trial is not None
+
+
+def labels_file(folder: str | os.PathLike) -> Path | None:
+    """The file holding a trial folder's labels: ``labels.yaml``, else the one clip metadata file with labels.
+
+    Raises
+    ------
+    ConfigError
+        An invalid metadata file, or several clips with labels in one folder (one trial per folder).
+    """
+    folder = Path(folder)
+    if (folder / LABELS_FILE).is_file():
+        return folder / LABELS_FILE
+    if (folder / RECORDS_FILE).is_file():
+        return None  # a run's windows carry clip metadata but no labels: a run is labelled by labels.yaml
+    labelled = [p for p in sorted(folder.glob("*.yaml")) if is_clip_meta(p) and _labelled(read_clip_meta(p))]
+    if len(labelled) > 1:
+        raise ConfigError(f"{folder}: several labelled clips ({', '.join(p.name for p in labelled)}); "
+                          "a trial folder holds one")
+    return labelled[0] if labelled else None
 
 
 def _is_hidden(path: Path, root: Path) -> bool:
@@ -273,12 +363,20 @@ def load_trial(folder: str | os.PathLike, root: str | os.PathLike | None = None)
         Missing or invalid ``labels.yaml``, no video or several.
     """
     folder = Path(folder)
-    labels_path = folder / LABELS_FILE
-    if not labels_path.is_file():
-        raise ConfigError(f"{folder}: no {LABELS_FILE}")
-    labels = load_labels(labels_path)
+    labels_path = labels_file(folder)
+    if labels_path is None:
+        raise ConfigError(f"{folder}: no {LABELS_FILE} (nor a clip metadata file with labels)")
     trial_id = folder.relative_to(root).as_posix() if root is not None else folder.name
-    return Trial(trial_id, folder, _trial_video(folder, labels, labels_path), labels)
+    if labels_path.name == LABELS_FILE:
+        labels = load_labels(labels_path)
+        return Trial(trial_id, folder, _trial_video(folder, labels, labels_path), labels, labels_path)
+    labels = labels_from_clip(read_clip_meta(labels_path), labels_path)
+    if labels.period_frames is None or labels.fps is None:
+        raise ConfigError(f"{labels_path}: period_frames (or period_s) and fps are required for a video trial")
+    video = folder / (labels.video or "")
+    if not labels.video or not video.is_file():
+        raise ConfigError(f"{labels_path}: video: {labels.video} does not exist in {folder}")
+    return Trial(trial_id, folder, video.resolve(), labels, labels_path)
 
 
 def discover_trials(root: str | os.PathLike) -> list[Trial]:
@@ -297,8 +395,9 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"{root}: dataset folder does not exist")
-    if (root / LABELS_FILE).exists():
-        raise UserError(f"{root} is a single trial (it holds {LABELS_FILE}); give the dataset folder above it")
+    if (root / LABELS_FILE).exists() or labels_file(root) is not None:
+        raise UserError(f"{root} is a single trial (it holds {LABELS_FILE} or a labelled clip); "
+                        "give the dataset folder above it")
     trials: list[Trial] = []
     unlabelled: list[str] = []
     for dirpath, dirnames, _ in os.walk(root):
@@ -306,8 +405,7 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         if folder == root or _is_hidden(folder, root):
             continue
-        labels_path = folder / LABELS_FILE
-        if not labels_path.is_file():
+        if labels_file(folder) is None:
             if _videos_in(folder) or (folder / RECORDS_FILE).is_file():
                 unlabelled.append(folder.relative_to(root).as_posix())
             continue
@@ -315,7 +413,8 @@ def discover_trials(root: str | os.PathLike) -> list[Trial]:
     if unlabelled:
         shown = ", ".join(unlabelled[:3]) + (" ..." if len(unlabelled) > 3 else "")
         raise UserError(f"{root}: {len(unlabelled)} folder(s) hold a video or run but no {LABELS_FILE}: {shown} "
-                         "(label them, or finish an interrupted `palpate dataset generate` by running it again)")
+                         "(label them with a labels.yaml or a labels section in the clip's metadata, or finish an "
+                         "interrupted `palpate dataset generate` by running it again)")
     if not trials:
         raise UserError(f"{root}: no trials found (expected sub-folders with a video and {LABELS_FILE})")
     seen: dict[tuple, str] = {}
@@ -371,16 +470,17 @@ def read_probe_window(run_dir: str | os.PathLike) -> ProbeWindow:
         raise UserError(f"{run_dir}: the run recorded no window with frames")
     accepted = [w for w in windows if w.get("trials") and w["trials"][-1].get("action") == "enough"]
     chosen = (accepted or windows)[-1]
-    arrays = run.arrays(chosen["file"])
-    frames = np.asarray(arrays["frames"], dtype=np.float32)
-    t = np.asarray(arrays["frame_t"], dtype=float)
+    rec = read_window(run.path, chosen["file"])
+    frames = rec.grey_frames
+    t = np.asarray(rec.frame_t, dtype=float)
     if frames.ndim != 3 or frames.shape[0] < 3 or t.size != frames.shape[0]:
         raise UserError(f"{run_dir}/{chosen['file']}: no usable frames (shape {frames.shape})")
     fps = 1.0 / float(np.median(np.diff(t)))
     last = chosen["trials"][-1] if chosen.get("trials") else {}
+    period = rec.clip.stimulus_period_frames if rec.clip is not None else None  # the period the loop analysed at
     return ProbeWindow(
         frames=frames,
-        period_frames=float(chosen["period_s"]) * fps,
+        period_frames=float(period) if period else float(chosen["period_s"]) * fps,
         fps=fps,
         gain=last.get("gain"),
         summary=last.get("analysis"),
@@ -589,12 +689,14 @@ def generate_dataset(
     for done, item in enumerate(plan, start=1):
         folder = out / item.trial_id
         folders.append(folder)
-        if (folder / LABELS_FILE).is_file() and not force:
+        meta_path = meta_path_for(folder / GENERATED_VIDEO)
+        if ((folder / LABELS_FILE).is_file() or is_clip_meta(meta_path)) and not force:
             if progress:
                 progress(done, len(plan), item.trial_id, True)
             continue
         folder.mkdir(exist_ok=True)
         (folder / LABELS_FILE).unlink(missing_ok=True)  # the folder is incomplete until its labels are back
+        meta_path.unlink(missing_ok=True)
         spec = catalogue[item.object]
         pose, lighting, amplitude, seed = draw_conditions(settings, item.trial_id)
         clip = render_clip(
@@ -616,7 +718,7 @@ def generate_dataset(
             illumination_gradient_deg=lighting.gradient_deg,
             drive_stiffness_n_per_mm=settings.drive_stiffness_n_per_mm,
         )
-        video_name = "video.avi"
+        video_name = GENERATED_VIDEO
         write_video(folder / video_name, clip.video, settings.fps)
         labels = TrialLabels(
             object=item.object,
@@ -639,11 +741,44 @@ def generate_dataset(
                 roi_xywh=object_roi(clip.mask, settings.roi_margin),
             ) if settings.annotate else Geometry(),
         )
-        write_labels(folder, labels)
+        truth = {"center_xy": [float(v) for v in clip.center_xy], "axis_xy": [float(v) for v in clip.axis_xy],
+                 "px_per_mm": float(clip.px_per_mm), "bulge_ratio": float(clip.bulge_ratio)}
+        finite_nu = clip.nu[np.isfinite(clip.nu)]
+        truth["nu_median"] = float(np.median(finite_nu)) if finite_nu.size else None
+        write_clip_meta(meta_path, trial_clip_meta(labels, size=settings.size, frames=len(clip.video),
+                                                   truth=truth, design=settings.design))
         log.info("generated %s", item.trial_id)
         if progress:
             progress(done, len(plan), item.trial_id, False)
     return folders
+
+
+def trial_clip_meta(labels: TrialLabels, *, size: tuple[int, int] | None = None, frames: int | None = None,
+                    truth: dict | None = None, design: str | None = None) -> ClipMeta:
+    """The clip metadata of a trial: its labels, period and fps, annotation, and (simulated) truth and conditions."""
+    g = labels.geometry
+    drive = labels.drive_stiffness_n_per_mm
+    return ClipMeta(
+        source="simulated" if labels.source == "simulated" else ("probe" if labels.source == "probe" else "recorded"),
+        video=labels.video,
+        frames=frames,
+        fps=labels.fps,
+        size=size,
+        period_frames=labels.period_frames,
+        stimulus=ClipStimulus(amplitude_mm=labels.amplitude_mm,
+                              amplitude_is=None if labels.amplitude_mm is None else (
+                                  "drive travel" if drive is not None else "compression")),
+        labels=ClipLabels(object=labels.object, trial=labels.trial, take=labels.take,
+                          fill_index=labels.fill_index, fill_ml=labels.fill_ml),
+        geometry=ClipGeometry(center_xy=g.center_xy, axis_xy=g.axis_xy, roi_xywh=g.roi_xywh),
+        truth=dict(truth or {}),
+        files={"video": labels.video, "meta": meta_path_for(labels.video).name} if labels.video else {},
+        extra={k: v for k, v in {
+            "seed": labels.seed, "drive_stiffness_n_per_mm": drive, "pose": to_plain(labels.pose),
+            "lighting": to_plain(labels.lighting), "design": design,
+        }.items() if v is not None},
+        notes=labels.notes,
+    )
 
 
 def select_objects(text: str, known: Sequence[str] = PAPER_OBJECTS) -> tuple[str, ...]:

@@ -13,11 +13,20 @@ fields with their types, the names must be distinct, every array must have
 the shape the names imply (coefficients against features and classes) and
 hold finite numbers only, and every scale must be positive; a model with a
 NaN coefficient would otherwise classify everything with ``p = nan``.
+
+A model file may also hold the training set's profile
+(:class:`~palpate.policy.trials.training_profile.TrainingProfile`: per-class
+feature means, the within-class covariance, the training frame sizes),
+which ``palpate classify`` compares an input with: the header's optional
+``training_profile`` entry and the arrays ``profile_*``.  A file without
+it (written before profiles were stored) loads as before;
+:func:`load_model_and_profile` then returns None for the profile.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from collections.abc import Sequence
@@ -28,8 +37,9 @@ import numpy as np
 from palpate.atomic import atomic_write_bytes
 from palpate.perception.classification import FillRegressor, LinearModel, palpate_version
 from palpate.perception.errors import InputError
+from palpate.policy.trials.training_profile import TrainingProfile
 
-__all__ = ["save_model", "load_model", "MODEL_FORMAT", "MODEL_FORMAT_VERSION"]
+__all__ = ["save_model", "load_model", "load_model_and_profile", "MODEL_FORMAT", "MODEL_FORMAT_VERSION"]
 
 MODEL_FORMAT = "palpate-linear-model"
 MODEL_FORMAT_VERSION = 1
@@ -45,8 +55,13 @@ _HEADER_FIELDS = {
     "classes": list,
     "fill_regressors": dict,
 }
+#: header fields a model file may hold (added after format version 1; a file without them still loads)
+_OPTIONAL_HEADER_FIELDS = {"training_profile": dict}
 #: fields of one fill regressor's header entry
 _FILL_FIELDS = {"prefix": str, "intercept": (int, float), "fill_range": list}
+#: fields of the training profile's header entry (its arrays are profile_class_means, _counts, _within_covariance)
+_PROFILE_FIELDS = {"largest_training_distance": (int, float), "frame_sizes_px": list}
+_PROFILE_ARRAYS = ("profile_class_means", "profile_class_counts", "profile_within_covariance")
 
 
 def _model_arrays(model: LinearModel) -> tuple[dict, dict[str, np.ndarray]]:
@@ -77,8 +92,24 @@ def _model_arrays(model: LinearModel) -> tuple[dict, dict[str, np.ndarray]]:
     return header, {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
 
 
-def save_model(path: str | os.PathLike, model: LinearModel) -> Path:
+def _profile_arrays(profile: TrainingProfile) -> tuple[dict, dict[str, np.ndarray]]:
+    header = {"largest_training_distance": float(profile.largest_training_distance),
+              "frame_sizes_px": [list(size) for size in profile.frame_sizes_px]}
+    arrays = {"profile_class_means": profile.class_means, "profile_class_counts": profile.class_counts,
+              "profile_within_covariance": profile.within_covariance}
+    return header, {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
+
+
+def save_model(path: str | os.PathLike, model: LinearModel, *, profile: TrainingProfile | None = None) -> Path:
     """Write ``model`` as parameters only (``.npz``; written atomically).
+
+    Parameters
+    ----------
+    path : path-like
+    model : LinearModel
+    profile : TrainingProfile, optional
+        The training set's profile (its feature names and classes must be
+        the model's), for the checks of ``palpate classify``.
 
     Returns
     -------
@@ -89,6 +120,11 @@ def save_model(path: str | os.PathLike, model: LinearModel) -> Path:
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
     header, arrays = _model_arrays(model)
+    if profile is not None:
+        if profile.feature_names != tuple(model.feature_names) or profile.classes != tuple(model.classes):
+            raise ValueError("save_model: the profile's features and classes must be the model's")
+        header["training_profile"], more = _profile_arrays(profile)
+        arrays.update(more)
     arrays[_HEADER_KEY] = np.frombuffer(json.dumps(header, indent=1).encode("utf-8"), dtype=np.uint8)
     return atomic_write_bytes(path, lambda fh: np.savez(fh, allow_pickle=False, **arrays))
 
@@ -118,8 +154,11 @@ def _expect(cond: bool, path: Path, what: str) -> None:
 
 def _check_header(header: dict, path: Path) -> None:
     """Exactly the known fields, each of its JSON type (after format and version were checked)."""
-    unknown = sorted(set(header) - set(_HEADER_FIELDS))
+    unknown = sorted(set(header) - set(_HEADER_FIELDS) - set(_OPTIONAL_HEADER_FIELDS))
     _expect(not unknown, path, f"unknown header fields {unknown}")
+    for key, kind in _OPTIONAL_HEADER_FIELDS.items():
+        _expect(key not in header or isinstance(header[key], kind), path,
+                f"header field {key!r} is not a {kind.__name__}")
     for key, kind in _HEADER_FIELDS.items():
         _expect(key in header, path, f"header field {key!r} is missing")
         _expect(isinstance(header[key], kind) and not isinstance(header[key], bool), path,
@@ -152,8 +191,51 @@ def _check_numbers(model: LinearModel, path: Path) -> None:
         _expect(reg.fill_range[0] <= reg.fill_range[1], path, f"fill regressor {cls}: fill_range is reversed")
 
 
+def _read_profile(header: dict, arrays: dict[str, np.ndarray], model: LinearModel, path: Path) -> TrainingProfile | None:
+    """The training profile a model file holds (None: none), checked as strictly as the model."""
+    spec = header.get("training_profile")
+    if spec is None:
+        return None
+    _expect(set(spec) == set(_PROFILE_FIELDS), path, f"training_profile does not hold exactly {sorted(_PROFILE_FIELDS)}")
+    for key, kind in _PROFILE_FIELDS.items():
+        _expect(isinstance(spec[key], kind) and not isinstance(spec[key], bool), path,
+                f"training_profile: {key} has the wrong type")
+    d, c = len(model.feature_names), len(model.classes)
+    for key, shape in zip(_PROFILE_ARRAYS, ((c, d), (c,), (d, d))):
+        _expect(key in arrays, path, f"training_profile: array {key} is missing")
+        _expect(arrays[key].shape == shape, path, f"{key} has shape {arrays[key].shape}, expected {shape}")
+        _expect(bool(np.all(np.isfinite(arrays[key]))), path, f"{key} holds NaN or infinite values")
+    sizes = spec["frame_sizes_px"]
+    _expect(all(isinstance(s, list) and len(s) == 2 and all(isinstance(v, int) and v > 0 for v in s) for s in sizes),
+            path, "training_profile: frame_sizes_px must be [cols, rows] pairs of positive integers")
+    cov = arrays["profile_within_covariance"]
+    _expect(bool(np.allclose(cov, cov.T)), path, "profile_within_covariance is not symmetric")
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise InputError(f"{path}: corrupt model: profile_within_covariance is not positive definite") from None
+    counts = arrays["profile_class_counts"]
+    _expect(bool(np.all(counts >= 1)), path, "profile_class_counts must be >= 1")
+    largest = float(spec["largest_training_distance"])
+    _expect(math.isfinite(largest) and largest >= 0, path, "training_profile: largest_training_distance must be >= 0")
+    return TrainingProfile(
+        feature_names=tuple(model.feature_names), classes=tuple(model.classes),
+        class_means=arrays["profile_class_means"], class_counts=counts.astype(np.int64), within_covariance=cov,
+        largest_training_distance=largest, frame_sizes_px=tuple((int(a), int(b)) for a, b in sizes),
+    )
+
+
 def load_model(path: str | os.PathLike, *, feature_names: Sequence[str] | None = None) -> LinearModel:
-    """Read a model written by :func:`save_model`, refusing anything else.
+    """Read a model written by :func:`save_model`, refusing anything else (its training profile is checked too).
+
+    See :func:`load_model_and_profile` for the parameters and errors.
+    """
+    return load_model_and_profile(path, feature_names=feature_names)[0]
+
+
+def load_model_and_profile(path: str | os.PathLike, *, feature_names: Sequence[str] | None = None
+                           ) -> tuple[LinearModel, TrainingProfile | None]:
+    """Read a model written by :func:`save_model` and its training profile, refusing anything else.
 
     Parameters
     ----------
@@ -161,12 +243,19 @@ def load_model(path: str | os.PathLike, *, feature_names: Sequence[str] | None =
     feature_names : sequence of str, optional
         When given, the model's feature names must equal these.
 
+    Returns
+    -------
+    model : LinearModel
+    profile : TrainingProfile or None
+        None for a file written without one (before profiles were stored).
+
     Raises
     ------
     InputError
         The file is not a model, holds pickled/object data, is corrupt
         (unknown or missing header fields, shapes that do not match the
-        names, NaN or infinite numbers, scales <= 0), was written by another
+        names, NaN or infinite numbers, scales <= 0; a training profile of
+        the wrong shape or not positive definite), was written by another
         palpate version, or has other features.
     """
     path = Path(path)
@@ -236,4 +325,4 @@ def load_model(path: str | os.PathLike, *, feature_names: Sequence[str] | None =
         palpate_version=header["palpate_version"],
     )
     _check_numbers(model, path)
-    return model
+    return model, _read_profile(header, arrays, model, path)

@@ -19,8 +19,9 @@ demo: $(STAMP)
 chromium: $(STAMP)
 	$(BIN)/python tools/fetch_chromium.py
 
+# on every core (pytest-xdist), a test file per worker so module fixtures are built once
 test: $(STAMP) chromium
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py

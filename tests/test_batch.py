@@ -13,7 +13,7 @@ from palpate.actuators.trace import Trace
 from palpate.policy.trials.batch import LABEL_COLUMNS, read_table, run_batch
 from palpate.policy.cli.main import main
 from palpate.policy.trials.dataset import (
-    LABELS_FILE, GenerationSettings, TrialLabels, generate_dataset, load_trial, write_labels,
+    GenerationSettings, TrialLabels, generate_dataset, load_trial, write_labels,
 )
 from palpate.policy.loop.records import RunWriter
 from palpate.sensing.video_file import read_video

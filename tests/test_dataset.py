@@ -17,7 +17,6 @@ from palpate.policy.trials.dataset import (
     discover_trials,
     draw_conditions,
     generate_dataset,
-    load_labels,
     load_trial,
     planned_trials,
     read_probe_window,

@@ -11,7 +11,6 @@ soft foam F1, filmed by the synthetic camera.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np

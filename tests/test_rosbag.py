@@ -19,7 +19,7 @@ from palpate.actuators.trace import Trace  # noqa: E402
 from palpate.mocks.catalogue import get_object  # noqa: E402
 from palpate.mocks.render import render_clip  # noqa: E402
 from palpate.perception.pipeline import analyze_video  # noqa: E402
-from palpate.policy.cli.cmd_rosbag import export_bag, import_bag  # noqa: E402
+from palpate.policy.trials.rosbag import export_bag, import_bag  # noqa: E402
 from palpate.policy.cli.main import main  # noqa: E402
 from palpate.policy.loop.records import RunWriter  # noqa: E402
 from palpate.sensing.clip_meta import ClipMeta, meta_path_for, read_clip_meta  # noqa: E402
@@ -171,7 +171,7 @@ def test_bad_bags_and_topics_are_one_line_errors(tmp_path, squeeze, rng, capsys)
 
 
 def test_the_rate_comes_from_the_stamps_across_a_dropped_frame():
-    from palpate.policy.cli.cmd_rosbag import stamp_rate
+    from palpate.policy.trials.rosbag import stamp_rate
 
     stamps = T0 + np.delete(np.arange(20), 7) / CAMERA_FPS  # frame 7 was dropped
     fps, slots = stamp_rate(stamps)

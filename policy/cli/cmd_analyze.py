@@ -338,7 +338,7 @@ def _import_bag(args: argparse.Namespace) -> LoadedClip:
     """Import a bag's image topic into a temporary clip (``palpate rosbag import``), then load it."""
     import tempfile
 
-    from palpate.policy.cli.cmd_rosbag import import_bag
+    from palpate.policy.trials.rosbag import import_bag
 
     with tempfile.TemporaryDirectory(prefix="palpate-bag-") as tmp:
         out = Path(tmp) / "clip.mkv"

@@ -6,7 +6,9 @@ as the loop does: the achieved stimulus from the trace, and perception at
 each gain of the ramp (G = 1, 4, 16).  The ratio processing / recording
 below 1 means the loop keeps up with the camera (goal: less).  Each size
 is measured with every flow backend given (default: the paper's LK and
-OpenCV's DIS), side by side on the same recorded window.
+OpenCV's DIS), side by side on the same recorded window, once with the
+detection flow of the unfiltered frames computed at every gain and once
+computed for the first gain and reused (the loop's ``DetectionCache``).
 
 Run: ``.venv/bin/python bench/bench_window.py [--sizes 128x96 320x240 640x480] [--flows lk dis] [--repeat 3]``
 """
@@ -18,6 +20,7 @@ import dataclasses
 import logging
 import time
 
+from palpate.perception.pipeline import DetectionCache
 from palpate.policy.loop.contact import find_contact
 from palpate.policy.loop.rig import build_rig, load_rig_config
 from palpate.policy.loop.window import WindowRecorder, achieved_stimulus, analyze_window
@@ -47,25 +50,26 @@ def main() -> None:
     parser.add_argument("--flows", nargs="+", default=["lk", "dis"])
     args = parser.parse_args()
     logging.getLogger("palpate.perception").setLevel(logging.ERROR)
-    print(f"{'size':>9} {'flow':>5} {'frames':>6} {'record s':>8} {'stimulus s':>10} "
+    print(f"{'size':>9} {'flow':>5} {'reuse':>5} {'frames':>6} {'record s':>8} {'stimulus s':>10} "
           + " ".join(f"{'G=' + format(g, 'g') + ' s':>9}" for g in args.gains) + f" {'total s':>8} {'ratio':>6}")
     for text in args.sizes:
         w, h = (int(v) for v in text.split("x"))
         cfg, rec = record_window((w, h), 1.4)
         recording_s = rec.cycles * rec.period_s
-        for flow in args.flows:
+        for flow, reuse in ((f, r) for f in args.flows for r in (False, True)):
             settings = dataclasses.replace(cfg.analysis, flow=flow)
             best_stim, best = float("inf"), {g: float("inf") for g in args.gains}
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
                 achieved = achieved_stimulus(rec)
                 best_stim = min(best_stim, time.perf_counter() - t0)
+                cache = DetectionCache() if reuse else None
                 for g in args.gains:
                     t0 = time.perf_counter()
-                    analyze_window(rec, g, settings, achieved=achieved)
+                    analyze_window(rec, g, settings, achieved=achieved, detection_cache=cache)
                     best[g] = min(best[g], time.perf_counter() - t0)
             total = best_stim + sum(best.values())
-            print(f"{text:>9} {flow:>5} {len(rec.frames):>6} {recording_s:>8.2f} {best_stim:>10.3f} "
+            print(f"{text:>9} {flow:>5} {'yes' if reuse else 'no':>5} {len(rec.frames):>6} {recording_s:>8.2f} {best_stim:>10.3f} "
                   + " ".join(f"{best[g]:>9.3f}" for g in args.gains) + f" {total:>8.3f} {total / recording_s:>6.2f}",
                   flush=True)
     print(f"ratio = (stimulus estimate + perception at every gain) / recording time of the window; best of {args.repeat}")

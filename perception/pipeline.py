@@ -72,7 +72,7 @@ from palpate.perception.statistics import (
 )
 from palpate.perception.squeeze_model import fit_displacement_model
 
-__all__ = ["AnalysisSettings", "AnalysisResult", "DEFAULT_ANALYSIS", "analyze_video", "validate_clip"]
+__all__ = ["AnalysisSettings", "AnalysisResult", "DEFAULT_ANALYSIS", "DetectionCache", "analyze_video", "validate_clip"]
 
 log = logging.getLogger(__name__)
 
@@ -370,6 +370,7 @@ def analyze_video(
     axis_xy: np.ndarray | None = None,
     roi: tuple[int, int, int, int] | None = None,
     stimulus_phase_rad: float | None = None,
+    detection_cache: DetectionCache | None = None,
 ) -> AnalysisResult:
     """Analyse a video of an object squeezed with period ``period_frames``.
 
@@ -396,6 +397,10 @@ def analyze_video(
         when compression and bulge are equally strong; without it a is
         taken from the video alone and ``axis_confident`` says whether that
         was decidable.
+    detection_cache : DetectionCache, optional
+        One per clip when the same clip is analysed at several gains (the
+        loop's ramp): the paper's path then computes the unfiltered video's
+        detection flow once.
 
     Returns
     -------
@@ -403,7 +408,8 @@ def analyze_video(
     """
     settings = DEFAULT_ANALYSIS if settings is None else settings
     if settings.analysis_scale < 1.0:
-        return _analyze_resized(video, period_frames, settings, gain, center_xy, axis_xy, roi, stimulus_phase_rad)
+        return _analyze_resized(video, period_frames, settings, gain, center_xy, axis_xy, roi, stimulus_phase_rad,
+                                detection_cache)
     clock = time.perf_counter
     timings: dict[str, float] = {}
     start = clock()
@@ -435,7 +441,7 @@ def analyze_video(
     if settings.estimator == "lockin":
         found = _lockin_findings(prepared, period, settings, roi, closing, timings)
     else:
-        found = _flow_findings(prepared, filtered, flow, period, g, settings, roi, closing, timings)
+        found = _flow_findings(prepared, filtered, flow, period, g, settings, roi, closing, timings, detection_cache)
     start = clock()
     notes = found.notes
     mask, roi = found.mask, found.roi
@@ -639,6 +645,7 @@ def _flow_findings(
     roi: tuple[int, int, int, int] | None,
     closing: float | None,
     timings: dict[str, float],
+    detection_cache: DetectionCache | None = None,
 ) -> _Findings:
     """The paper's path: harmonics of the filtered video's flow; detection on the unfiltered flow."""
     start = time.perf_counter()
@@ -648,7 +655,12 @@ def _flow_findings(
     notes: list[str] = []
     timings["harmonics"] = time.perf_counter() - start
     start = time.perf_counter()
-    detection = _detect(prepared, period, settings) if settings.apply_filter else _energy_maps(fit)
+    if not settings.apply_filter:
+        detection = _energy_maps(fit)
+    elif detection_cache is not None:
+        detection = detection_cache.maps_for(prepared, period, settings)
+    else:
+        detection = _detect(prepared, period, settings)
     timings["detection"] = time.perf_counter() - start
     start = time.perf_counter()
     given_roi = roi is not None
@@ -717,6 +729,7 @@ def _analyze_resized(
     axis_xy: np.ndarray | None,
     roi: tuple[int, int, int, int] | None,
     stimulus_phase_rad: float | None = None,
+    detection_cache: DetectionCache | None = None,
 ) -> AnalysisResult:
     """``analyze_video`` on frames resized by ``settings.analysis_scale``, scalars back in given px.
 
@@ -744,7 +757,7 @@ def _analyze_resized(
     axis = None if axis_xy is None else np.asarray(axis_xy, np.float64).reshape(2) * (sx, sy)
     result = analyze_video(
         small, period_frames, replace(settings, analysis_scale=1.0), gain=gain, center_xy=center, axis_xy=axis,
-        roi=region, stimulus_phase_rad=stimulus_phase_rad,
+        roi=region, stimulus_phase_rad=stimulus_phase_rad, detection_cache=detection_cache,
     )
     axis = result.axis_xy / (sx, sy)  # a direction on the resized grid, back to the given one
     result.axis_xy = axis / max(float(np.hypot(*axis)), 1e-300)
@@ -776,6 +789,37 @@ class _EnergyMaps:
 
 def _energy_maps(fit: HarmonicFit) -> _EnergyMaps:
     return _EnergyMaps(fit.harmonic_energy().sum(axis=-1), fit.residual_energy.sum(axis=-1), fit.dof_ratio)
+
+
+class DetectionCache:
+    """The paper's path's detection maps of one clip, kept while the clip is analysed at several gains.
+
+    Detection (the ROI and ``periodic``) uses the flow of the *unfiltered*
+    video, which G does not change; the loop analyses each window at every
+    gain its ramp tries, so it passes one cache per window and that flow is
+    computed once.  The maps are reused only for the same frames (shape and a
+    sample of grey levels), period and settings apart from the gain; anything
+    else recomputes them.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple[Any, ...] | None = None
+        self._maps: _EnergyMaps | None = None
+        self.computed = 0  # how many times the detection flow ran (a check on the reuse)
+
+    @staticmethod
+    def _key_of(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> tuple[Any, ...]:
+        sample = prepared[:: max(1, prepared.shape[0] // 8), ::7, ::7]
+        ungained = replace(settings, filter=replace(settings.filter, gain=1.0))
+        return prepared.shape, float(np.float64(sample.sum())), float(period), repr(ungained)
+
+    def maps_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _EnergyMaps:
+        """The detection maps of ``prepared`` (computed now unless this clip's are kept)."""
+        key = self._key_of(prepared, period, settings)
+        if self._maps is None or key != self._key:
+            self._maps, self._key = _detect(prepared, period, settings), key
+            self.computed += 1
+        return self._maps
 
 
 def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _EnergyMaps:

@@ -14,7 +14,7 @@ from palpate.perception.decomposition import unit_fields
 from palpate.perception.errors import InputError
 from palpate.perception.geometry import mask_bounding_box
 from palpate.perception.matched_filter import FilterSettings
-from palpate.perception.pipeline import AnalysisSettings, analyze_video
+from palpate.perception.pipeline import AnalysisSettings, DetectionCache, analyze_video
 from palpate.perception.statistics import cycle_averaged_statistics, fit_harmonics, harmonic_design
 from palpate.mocks.catalogue import get_object
 from palpate.policy.cli.main import main
@@ -266,3 +266,18 @@ def test_cli_stimulus_phase_decides_the_axis_of_a_cup(tmp_path, capsys):
     assert summary["axis_confident"] is True and summary["axis_source"] == "stimulus phase"
     assert _angle_deg(np.array(summary["axis_xy"]), clip.axis_xy) < 5.0
     assert np.hypot(*(np.array(summary["center_xy"]) - clip.center_xy)) < 5.0
+
+
+def test_a_detection_cache_gives_the_same_analysis_at_every_gain_with_one_detection_flow():
+    clip = render_clip(get_object("F1"), amplitude_mm=0.5, period_frames=PERIOD, n_frames=100, size=(96, 72), seed=3)
+    other = render_clip(get_object("F2"), amplitude_mm=0.5, period_frames=PERIOD, n_frames=100, size=(96, 72), seed=4)
+    cache = DetectionCache()
+    for gain in (1.0, 4.0, 16.0):
+        cached = analyze_video(clip.video, PERIOD, gain=gain, detection_cache=cache)
+        fresh = analyze_video(clip.video, PERIOD, gain=gain)
+        assert cached.summary() == fresh.summary()
+        assert np.array_equal(cached.mask, fresh.mask)
+    assert cache.computed == 1  # the unfiltered frames' detection flow does not depend on G
+    analyze_video(other.video, PERIOD, detection_cache=cache)  # another clip: computed again, not reused
+    analyze_video(clip.video, PERIOD, AnalysisSettings(detection_scale=0.25), detection_cache=cache)
+    assert cache.computed == 3

@@ -51,6 +51,7 @@ from palpate.actuators.trace import Trace
 from palpate.errors import OperatorStopError
 from palpate.jsonable import to_plain
 from palpate.perception.decomposition import COMPONENTS
+from palpate.perception.pipeline import DetectionCache
 from palpate.policy.loop.contact import Contact, find_contact
 from palpate.policy.loop.convergence import StatisticsTracker
 from palpate.policy.loop.damage import check_rest
@@ -313,6 +314,7 @@ class WindowLoop:
         self.tracker = StatisticsTracker(config.probe.convergence, TRACKED)
         self.reference: WindowRecording | None = None
         self.null_energy: dict[float, float] = {}
+        self.reference_detection = DetectionCache()
         self.geometry: dict[str, Any] | None = None
 
     def _event(self, event: str, **payload: Any) -> None:
@@ -337,7 +339,8 @@ class WindowLoop:
     def _null_energy(self, gain: float) -> float:
         """E of the still reference window at ``gain`` (analysed once per gain)."""
         if gain not in self.null_energy:
-            analysis = analyze_window(self.reference, gain, self.cfg.analysis)
+            analysis = analyze_window(self.reference, gain, self.cfg.analysis,
+                                      detection_cache=self.reference_detection)
             self.null_energy[gain] = float(analysis.result.energy)
             self._event("reference_analysis", gain=gain, energy=analysis.result.energy, snr=analysis.result.snr)
         return self.null_energy[gain]
@@ -370,9 +373,11 @@ class WindowLoop:
                 raise DamageError("permanent_set", f"{problem} after window {index}")
             self.harmless.append((rec.deepest_mm(contact.opening_mm), max(rec.peak_effort, default=math.nan)))
             achieved = achieved_stimulus(rec)
+            detection = DetectionCache()  # the unfiltered frames' detection flow, once for every gain tried
             trials = []
             while True:
-                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry)
+                analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry,
+                                          detection_cache=detection)
                 step = ramp.observe(observation(rec, analysis, self._null_energy(ramp.gain)))
                 trials.append({"gain": analysis.result.gain, "action": step.action, "reason": step.reason,
                                "analysis": analysis.summary()})

@@ -38,7 +38,7 @@ from palpate.actuators.limits import GuardedActuator
 from palpate.actuators.stimulus import SqueezeWaveform, StimulusEstimate, StimulusStreamer, estimate_stimulus
 from palpate.actuators.trace import Trace
 from palpate.errors import OperatorStopError
-from palpate.perception.pipeline import AnalysisResult, AnalysisSettings, analyze_video
+from palpate.perception.pipeline import AnalysisResult, AnalysisSettings, DetectionCache, analyze_video
 from palpate.policy.loop.contact import Contact, settle, settled
 from palpate.policy.loop.damage import check_rest, crushed
 from palpate.policy.loop.errors import DamageError
@@ -423,6 +423,7 @@ def analyze_window(
     *,
     achieved: StimulusEstimate | None = None,
     geometry: dict[str, object] | None = None,
+    detection_cache: DetectionCache | None = None,
 ) -> WindowAnalysis:
     """Run perception on a recorded window with gain ``gain`` at the ACHIEVED period.
 
@@ -438,6 +439,9 @@ def analyze_window(
     geometry : dict, optional
         ``center_xy``, ``axis_xy``, ``roi`` to hold fixed (from an earlier
         window), so statistics of successive windows are comparable.
+    detection_cache : DetectionCache, optional
+        One per window, reused at each gain the ramp tries (the detection
+        flow of the unfiltered frames does not depend on G).
 
     Raises
     ------
@@ -449,7 +453,8 @@ def analyze_window(
     video = grey_float(np.stack(rec.frames))
     video = video[: whole_cycle_frames(rec, period_frames)]
     phase = video_phase(rec, achieved) if achieved is not None else None
-    result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase, **(geometry or {}))
+    result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase,
+                           detection_cache=detection_cache, **(geometry or {}))
     low, high = GREY_RANGE
     filtered = result.filtered
     clip = float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0

@@ -14,44 +14,48 @@ from palpate.mocks.dynamixel_emulator import DynamixelEmulator
 from palpate.policy.loop.calibration import STANDARD_GRAVITY, Question
 
 
-class SpringBetweenJaws:
-    """A linear spring (or a force gauge) of known stiffness that the operator puts between the jaws."""
+class _BetweenJaws:
+    """Something the operator puts between the jaws (the emulator's world): absent until they say it is there."""
 
-    def __init__(self, rest_width_mm: float, n_per_mm: float) -> None:
+    def __init__(self, rest_width_mm: float) -> None:
         self.rest_width_mm = rest_width_mm
-        self.n_per_mm = n_per_mm
         self.present = False
         self.opening_mm = math.nan
 
-    def elastic_force_n(self, compression_mm: float) -> float:
-        return self.n_per_mm * compression_mm if self.present and compression_mm > 0 else 0.0
-
-    def update(self, jaw_opening_mm: float, t: float) -> None:
-        self.opening_mm = jaw_opening_mm
-
-    def force_n(self) -> float:
-        if math.isnan(self.opening_mm):
-            return 0.0
-        return self.elastic_force_n(self.rest_width_mm - self.opening_mm)
-
-
-class WeightOnAString:
-    """A weight hung from the jaws over a pulley: closing past ``rest_width_mm`` lifts it (a constant force)."""
-
-    def __init__(self, rest_width_mm: float, kg: float) -> None:
-        self.rest_width_mm = rest_width_mm
-        self.kg = kg
-        self.present = False
-        self.opening_mm = math.nan
+    def push_n(self, compression_mm: float) -> float:
+        """Force on the jaws when closed ``compression_mm`` past ``rest_width_mm``, N (present, compressed)."""
+        raise NotImplementedError
 
     def elastic_force_n(self, compression_mm: float) -> float:
-        return self.kg * STANDARD_GRAVITY if self.present and compression_mm > 0 else 0.0
+        return self.push_n(compression_mm) if self.present and compression_mm > 0 else 0.0
 
     def update(self, jaw_opening_mm: float, t: float) -> None:
         self.opening_mm = jaw_opening_mm
 
     def force_n(self) -> float:
         return 0.0 if math.isnan(self.opening_mm) else self.elastic_force_n(self.rest_width_mm - self.opening_mm)
+
+
+class SpringBetweenJaws(_BetweenJaws):
+    """A linear spring (or a force gauge) of known stiffness that the operator puts between the jaws."""
+
+    def __init__(self, rest_width_mm: float, n_per_mm: float) -> None:
+        super().__init__(rest_width_mm)
+        self.n_per_mm = n_per_mm
+
+    def push_n(self, compression_mm: float) -> float:
+        return self.n_per_mm * compression_mm
+
+
+class WeightOnAString(_BetweenJaws):
+    """A weight hung from the jaws over a pulley: closing past ``rest_width_mm`` lifts it (a constant force)."""
+
+    def __init__(self, rest_width_mm: float, kg: float) -> None:
+        super().__init__(rest_width_mm)
+        self.kg = kg
+
+    def push_n(self, compression_mm: float) -> float:
+        return self.kg * STANDARD_GRAVITY
 
 
 class Operator:

@@ -88,6 +88,16 @@ def map_problem(points: Sequence[Sequence[float]]) -> str | None:
     return None
 
 
+def _interp_extended(x: float, xs: np.ndarray, ys: np.ndarray) -> float:
+    """``np.interp`` of ``x`` over increasing ``xs``, continued straight beyond them by the end segments' slopes."""
+    x = float(x)
+    if x < xs[0]:
+        return float(ys[0] + (x - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0]))
+    if x > xs[-1]:
+        return float(ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2]))
+    return float(np.interp(x, xs, ys))
+
+
 class JawMap:
     """A strictly monotone tick <-> mm map through measured points.
 
@@ -152,23 +162,11 @@ class JawMap:
 
     def to_mm(self, ticks: float) -> float:
         """Jaw opening in mm at ``ticks`` (the end segments' slope beyond the measured span)."""
-        t, mm = self._ticks, self._mm
-        x = float(ticks)
-        if x < t[0]:
-            return float(mm[0] + (x - t[0]) * (mm[1] - mm[0]) / (t[1] - t[0]))
-        if x > t[-1]:
-            return float(mm[-1] + (x - t[-1]) * (mm[-1] - mm[-2]) / (t[-1] - t[-2]))
-        return float(np.interp(x, t, mm))
+        return _interp_extended(ticks, self._ticks, self._mm)
 
     def to_ticks(self, opening_mm: float) -> float:
         """Ticks (float) at which the jaws open ``opening_mm`` (the exact inverse of :meth:`to_mm`)."""
-        mm, t = self._mm_up, self._ticks_by_mm
-        y = float(opening_mm)
-        if y < mm[0]:
-            return float(t[0] + (y - mm[0]) * (t[1] - t[0]) / (mm[1] - mm[0]))
-        if y > mm[-1]:
-            return float(t[-1] + (y - mm[-1]) * (t[-1] - t[-2]) / (mm[-1] - mm[-2]))
-        return float(np.interp(y, mm, t))
+        return _interp_extended(opening_mm, self._mm_up, self._ticks_by_mm)
 
     def describe(self) -> str:
         """``"pchip through 7 points, 2048..3072 ticks = 0..80 mm"``."""

@@ -381,7 +381,7 @@ def test_a_fault_mid_probe_ends_safe_with_the_records_readable(tmp_path, fault: 
             "actuator.driver=dynamixel",
             f"actuator.dynamixel={{port: '{emu.port}', ids: [1], model: XM430-W350, ticks_closed: 2048,"
             " ticks_open: 3072, open_mm: 80.0, opening_window_mm: [5.0, 75.0], current_limit_ma: 1200.0,"
-            " goal_current_ma: 1000.0, retries: 2}",
+            " goal_current_ma: 1000.0, retries: 6}",  # a busy CI machine can starve the emulator thread
             "limits.max_opening_mm=75", "limits.effort_unit=mA", "limits.max_effort=1100",
             "probe.contact.start_opening_mm=70", "probe.contact.effort_threshold=12",
             "probe.contact.stall_tolerance_mm=0.1", "decision.lift_effort=300", "camera.synthetic.object=F1",

@@ -3,6 +3,8 @@
 * :class:`SqueezeWaveform` is ``d(t) = A (1 - cos 2 pi t / T) / 2`` below the
   contact opening: ``opening(t) = contact - d(t)``.  It starts at zero speed,
   never opens past contact and never squeezes deeper than ``A``.
+* :class:`Waveform` names what every stimulus offers (this raised cosine and
+  the coded families of :mod:`palpate.actuators.stimulus_codes`).
 * :class:`StimulusStreamer` commands ``opening(t)`` at a fixed rate on a
   :class:`~palpate.actuators.base.Clock`, sleeping to absolute deadlines,
   counting deadline overruns, recording ``(t, commanded, measured, effort)``
@@ -20,6 +22,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -28,6 +31,7 @@ from palpate.actuators.base import Clock, CommandChannel, LimitError
 from palpate.actuators.trace import Trace
 
 __all__ = [
+    "Waveform",
     "SqueezeWaveform",
     "StreamTrace",
     "StimulusStreamer",
@@ -36,6 +40,49 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+
+@runtime_checkable
+class Waveform(Protocol):
+    """A squeeze stimulus: depth ``d(t)`` in ``0..A`` below the contact opening, with its limits.
+
+    Times are in s from the start of the stimulus (``d = 0`` before it),
+    openings, depths and amplitudes in mm, speeds in mm/s, frequencies in Hz.
+    ``period_s`` is the duration of one repetition (what
+    :meth:`StimulusStreamer.run` counts in ``cycles``).
+    """
+
+    @property
+    def contact_mm(self) -> float:
+        """Opening at which the jaws touch the object, mm."""
+
+    @property
+    def amplitude_mm(self) -> float:
+        """Largest squeeze depth A, mm."""
+
+    @property
+    def period_s(self) -> float:
+        """Duration of one repetition, s."""
+
+    @property
+    def peak_speed_mm_s(self) -> float:
+        """Largest speed of the opening, mm/s (what :meth:`check` compares with the speed limit)."""
+
+    @property
+    def frequencies_hz(self) -> tuple[float, ...]:
+        """The frequencies the stimulus excites, Hz."""
+
+    def depth_at(self, t: float | np.ndarray) -> float | np.ndarray:
+        """Squeeze depth in mm, ``0 <= d <= A``."""
+
+    def opening_at(self, t: float | np.ndarray) -> float | np.ndarray:
+        """Commanded opening ``contact - d(t)`` in mm."""
+
+    def velocity_at(self, t: float | np.ndarray) -> float | np.ndarray:
+        """Rate of change of the opening in mm/s."""
+
+    def check(self, *, max_amplitude_mm: float | None, max_speed_mm_s: float | None) -> None:
+        """Raise :class:`LimitError` when the amplitude or the peak speed exceeds its limit."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +128,11 @@ class SqueezeWaveform:
     def peak_speed_mm_s(self) -> float:
         """Largest speed of the squeeze, ``pi A / T``, in mm/s."""
         return math.pi * self.amplitude_mm / self.period_s
+
+    @property
+    def frequencies_hz(self) -> tuple[float, ...]:
+        """The one excited frequency ``1 / T``, Hz (its harmonics carry no power)."""
+        return (1.0 / self.period_s,)
 
     def depth_at(self, t: float | np.ndarray) -> float | np.ndarray:
         """Squeeze depth ``d(t)`` in mm, ``0 <= d <= A``; zero before ``t = 0``."""
@@ -193,9 +245,11 @@ class StimulusStreamer:
         self.on_tick = on_tick
         self.overrun_tolerance_s = 0.25 / rate_hz if overrun_tolerance_s is None else float(overrun_tolerance_s)
 
-    def run(self, waveform: SqueezeWaveform, cycles: float) -> StreamTrace:
+    def run(self, waveform: Waveform, cycles: float) -> StreamTrace:
         """Command ``cycles`` periods of ``waveform`` and record every tick.
 
+        Any :class:`Waveform` streams (the raised cosine or a coded family);
+        ``cycles`` counts its repetitions of ``period_s``.
         The last tick falls on ``t = cycles * T``; for whole cycles that
         commands the contact opening again.  Errors of the actuator
         propagate at once (the caller's ``finally`` brings it to safety).

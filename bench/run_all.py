@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 SCRIPTS = ["bench_filter.py", "bench_flow.py", "bench_analyze.py", "bench_window.py", "bench_batch.py",
-           "bench_streaming.py", "bench_jaw_map.py", "bench_flicker.py"]
+           "bench_streaming.py", "bench_jaw_map.py", "bench_flicker.py", "bench_stimulus_codes.py",
+           "bench_interference.py", "bench_spectroscopy.py"]
 
 
 def main() -> int:

@@ -37,6 +37,12 @@
 # - RIGID: k = 5000 N/mm, no bulge: at a 40 N grip it moves < 0.01 mm.
 # - CLAY yields at 0.5 % strain and keeps 95 % of the excess.
 # - C1 and C2 (paper cups) crush at 8-10 % strain: fragile.
+# - V1..V3 are viscoelastic (a standard linear solid: the spring k in
+#   parallel with a Maxwell arm, spring relaxation_stiffness_n_per_mm k1 in
+#   series with a dashpot, relaxation_time_s tau = eta1 / k1), with loss
+#   tangents over 0.25-2.5 Hz of 0.32-0.56 (V1 gel), 0.83-1.45 (V2 dough,
+#   fluid-like) and 0.03-0.09 (V3 rubber ball, nearly elastic).  They keep
+#   no set, so the probe ends "enough" on them like on the foams.
 objects:
   F1:
     description: soft, well-textured foam block (polyurethane, E ~ 2 kPa)
@@ -210,3 +216,42 @@ objects:
     texture_contrast: 10
     texture_scale_mm: 1.0
     surface_grey: 130
+
+  V1:
+    description: gelatin block (viscoelastic, loss tangent 0.3-0.6 at 0.25-2.5 Hz, E ~ 10 kPa)
+    kind: gel
+    rest_width_mm: 60
+    rest_height_mm: 60
+    stiffness_n_per_mm: 0.3
+    relaxation_stiffness_n_per_mm: 0.6
+    relaxation_time_s: 0.12
+    bulge_ratio: 0.9           # nearly incompressible
+    texture_contrast: 18
+    texture_scale_mm: 1.2
+    surface_grey: 140
+
+  V2:
+    description: bread dough ball (strongly damped, fluid-like, loss tangent 0.8-1.5 at 0.25-2.5 Hz)
+    kind: dough
+    rest_width_mm: 70
+    rest_height_mm: 55
+    stiffness_n_per_mm: 0.4
+    relaxation_stiffness_n_per_mm: 4.0   # fast squeezes meet a far stiffer dough than slow ones
+    relaxation_time_s: 0.064
+    bulge_ratio: 0.95
+    texture_contrast: 14
+    texture_scale_mm: 1.5
+    surface_grey: 150
+
+  V3:
+    description: solid rubber ball (nearly elastic, loss tangent < 0.1)
+    kind: toy
+    rest_width_mm: 65
+    rest_height_mm: 65
+    stiffness_n_per_mm: 1.0
+    relaxation_stiffness_n_per_mm: 0.2
+    relaxation_time_s: 0.1
+    bulge_ratio: 0.5
+    texture_contrast: 20
+    texture_scale_mm: 1.0
+    surface_grey: 110

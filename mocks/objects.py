@@ -14,7 +14,13 @@ The object sits between two parallel jaws.  Along the squeeze axis it is
 ``x`` mm it pushes back with the elastic force ``k * x**n`` (``k`` =
 ``stiffness_n_per_mm`` is the force at 1 mm, ``n`` =
 ``stiffness_exponent``; ``n > 1`` stiffens with compression) plus a
-viscous term ``damping_n_s_per_mm * dx/dt``.  Across the axis it bulges
+viscous term ``damping_n_s_per_mm * dx/dt``.  A viscoelastic object adds a
+Maxwell arm in parallel (a standard linear solid): a spring
+``relaxation_stiffness_n_per_mm`` (``k1``) in series with a dashpot of
+viscosity ``k1 * relaxation_time_s`` (``tau``), so a sudden squeeze first
+meets ``k + k1`` and relaxes to ``k`` with time constant ``tau``; at
+frequency ``f`` its small-signal stiffness is
+:meth:`ObjectSpec.complex_stiffness`.  Across the axis it bulges
 by ``bulge_ratio`` times the axial strain (0: perfectly compressible, 1:
 area-preserving, fluid-like).  Beyond ``yield_strain`` part of the
 deformation (``plastic_fraction`` of the excess) stays as a permanent set;
@@ -39,7 +45,7 @@ __all__ = ["ObjectSpec", "FRAGILE_CRUSH_STRAIN", "OBJECT_KINDS"]
 FRAGILE_CRUSH_STRAIN = 0.12
 
 #: the kinds of object the catalogue knows
-OBJECT_KINDS = ("foam", "cup", "can", "bottle", "toy", "block", "clay")
+OBJECT_KINDS = ("foam", "cup", "can", "bottle", "toy", "block", "clay", "gel", "dough")
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,12 @@ class ObjectSpec(Validated):
         ``n`` of the force law ``F = k x**n`` (x in mm).
     damping_n_s_per_mm : float
         Viscous force per compression rate, N s/mm.
+    relaxation_stiffness_n_per_mm : float
+        Spring ``k1`` of the Maxwell arm, N/mm (0: no arm, purely elastic
+        plus ``damping_n_s_per_mm``).
+    relaxation_time_s : float
+        Relaxation time ``tau = eta1 / k1`` of the Maxwell arm, s (> 0 when
+        ``k1 > 0``).
     bulge_ratio : float
         Lateral strain / axial strain (Poisson-like), empty container.
     yield_strain : float or None
@@ -109,6 +121,8 @@ class ObjectSpec(Validated):
     description: str = ""
     stiffness_exponent: float = field(default=1.0, metadata={"ge": 1, "le": 3})
     damping_n_s_per_mm: float = field(default=0.0, metadata={"ge": 0, "le": 10})
+    relaxation_stiffness_n_per_mm: float = field(default=0.0, metadata={"ge": 0, "le": 1e6})
+    relaxation_time_s: float = field(default=0.0, metadata={"ge": 0, "le": 1000})
     yield_strain: float | None = field(default=None, metadata={"gt": 0, "le": 1})
     plastic_fraction: float = field(default=0.5, metadata={"ge": 0, "le": 1})
     crush_strain: float | None = field(default=None, metadata={"gt": 0, "le": 1})
@@ -128,6 +142,11 @@ class ObjectSpec(Validated):
                 raise UserError(
                     f"yield_strain ({self.yield_strain}) must be below crush_strain ({self.crush_strain})"
                 )
+        if (self.relaxation_stiffness_n_per_mm > 0) != (self.relaxation_time_s > 0):
+            raise UserError(
+                "relaxation_stiffness_n_per_mm and relaxation_time_s: give both (> 0) for a viscoelastic "
+                f"arm or neither, got {self.relaxation_stiffness_n_per_mm} N/mm and {self.relaxation_time_s} s"
+            )
         if self.fill_levels == 1:
             raise UserError("fill_levels: a container needs at least 2 levels (0 = not a container)")
         if self.fill_levels == 0 and (self.fill_stiffness_factor != 1.0 or self.fill_bulge_ratio is not None):
@@ -192,6 +211,43 @@ class ObjectSpec(Validated):
         return self.bulge_ratio + (self.fill_bulge_ratio - self.bulge_ratio) * effect
 
     # -- mechanics -------------------------------------------------------------
+    @property
+    def is_viscoelastic(self) -> bool:
+        """True when the object has a Maxwell (relaxation) arm."""
+        return self.relaxation_stiffness_n_per_mm > 0
+
+    def complex_stiffness(self, frequency_hz: float, compression_mm: float = 1.0) -> complex:
+        """Small-signal complex stiffness at a frequency (the truth a frequency response estimates).
+
+        ``K*(f) = k_t + i w c + k1 i w tau / (1 + i w tau)``, ``w = 2 pi f``,
+        with ``k_t = n k x0**(n-1)`` the tangent of the equilibrium spring at
+        the mean compression ``x0``, ``c`` the parallel dashpot, ``k1`` and
+        ``tau`` the Maxwell arm.  Real part: storage, imaginary part: loss.
+        The empty object (no fill, not crushed) is meant.
+
+        Parameters
+        ----------
+        frequency_hz : float
+            Frequency, Hz (>= 0; 0 gives the static tangent stiffness).
+        compression_mm : float
+            Mean compression ``x0`` about which the object oscillates, mm (> 0).
+
+        Returns
+        -------
+        complex
+            N/mm.
+        """
+        if not (math.isfinite(frequency_hz) and frequency_hz >= 0):
+            raise ValueError(f"frequency must be finite and >= 0 Hz, got {frequency_hz}")
+        if not (math.isfinite(compression_mm) and compression_mm > 0):
+            raise ValueError(f"mean compression must be finite and > 0 mm, got {compression_mm}")
+        n = self.stiffness_exponent
+        tangent = n * self.stiffness_n_per_mm * compression_mm ** (n - 1.0)
+        w = 2.0 * math.pi * frequency_hz
+        k1, tau = self.relaxation_stiffness_n_per_mm, self.relaxation_time_s
+        arm = k1 * (1j * w * tau) / (1.0 + 1j * w * tau) if k1 > 0 else 0.0
+        return complex(tangent + 1j * w * self.damping_n_s_per_mm + arm)
+
     def compression_for_force(self, force_n: float, fill_index: int | None = None) -> float:
         """Elastic compression in mm that produces ``force_n`` (inverse force law)."""
         if not math.isfinite(force_n) or force_n < 0:

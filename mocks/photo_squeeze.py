@@ -24,7 +24,8 @@ The motion: a displacement field u(X) of :mod:`palpate.mocks.squeeze_fields`
 ``deflection_px``; the squeeze level of frame t is the raised cosine
 ``s(t) = (1 - cos(2 pi t / T)) / 2`` (t = 0 .. n-1, T = ``period_frames``,
 non-integer allowed; frame 0 is at rest, the jaws are closest at t = T/2),
-and frame t shows the material point X at ``x = X + s(t) u(X)``.  Frames are
+or any given per-frame ``levels`` s(t) in 0..1 (a coded stimulus, a lagged
+copy of a command), and frame t shows the material point X at ``x = X + s(t) u(X)``.  Frames are
 rendered by the inverse map (X solved from x by fixed-point iteration) on a
 2x supersampled grid from band-limited textures (cubic splines), then box-averaged
 to the frame size, then passed through a :class:`CameraModel`.
@@ -54,7 +55,7 @@ import math
 from dataclasses import dataclass, replace
 from dataclasses import field as _field
 from functools import cached_property
-from typing import Any
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -65,7 +66,8 @@ from palpate.mocks.camera_model import CameraModel, apply_camera, blur
 from palpate.mocks.photo_textures import make_texture
 from palpate.mocks.squeeze_fields import FIELDS, NONUNIFORM_CONTRAST, SqueezeField, axis_from_tilt, make_field
 
-__all__ = ["SqueezeClip", "make_squeeze_clip", "squeeze_level", "analytic_affine_nu", "FIELDS"]
+__all__ = ["SqueezeClip", "make_squeeze_clip", "squeeze_level", "analytic_affine_nu", "FIELDS", "Distractor",
+           "DistractorScene"]
 
 #: block half-length along a, as a fraction of the frame's rows (and half-width across a, of its columns):
 #: 0.6 rows x 0.6 cols, about 36 % of the frame, the size of the issue's example block
@@ -94,6 +96,9 @@ MAX_BULGE = 1.0
 MAX_DEFLECTION_FRAC = 0.15  # of L: a strain of 15 % at most
 MAX_TEXTURE_STD = 100.0
 MIN_SIDE_PX = 48
+#: the brightness change of the block's motion (the scale of a flicker distractor) is measured this many px
+#: inside the block: its edge against the background is not the texture's gradient
+MOTION_BRIGHTNESS_INSET_PX = 3
 #: squeeze levels closer than this are the same rendered frame (exact repeats of an integer period)
 LEVEL_DECIMALS = 12
 
@@ -131,7 +136,7 @@ class SqueezeClip:
     video : ndarray, shape (n, rows, cols), float32
         Grey levels after the camera (integers 0..255 when it quantizes).
     mask : ndarray, shape (rows, cols), bool
-        The block's pixels in frame 0 (at rest).
+        The block's pixels in frame 0 (at rest, unless given ``levels`` start above 0).
     jaw_masks : ndarray, shape (2, rows, cols), bool
         The upper (-a side) and lower (+a side) jaw in frame 0.
     center_xy : ndarray, shape (2,)
@@ -144,7 +149,7 @@ class SqueezeClip:
         The same over the fixed rest ``mask``.
     period_frames : float
     squeeze : ndarray, shape (n,)
-        s(t), 0..1.
+        s(t), 0..1: the raised cosine, or the ``levels`` given to :func:`make_squeeze_clip`.
     peak_deflection_px : float
         The largest |displacement| of the block's end faces at full squeeze (= ``deflection_px``).
     jaw_travel_px : float
@@ -202,6 +207,55 @@ class SqueezeClip:
                 "deflection_px": self.deflection_px, "texture_std": self.texture_std, "noise": self.noise,
                 "tilt_deg": self.tilt_deg, "bulge": self.bulge, "n_frames": self.n_frames,
                 "period_frames": self.period_frames, "size": list(self.mask.shape), "seed": self.seed}
+
+
+@dataclass(frozen=True)
+class DistractorScene:
+    """What a distractor needs to know of the scene to overlap the block (see :class:`Distractor`).
+
+    Attributes
+    ----------
+    rows, cols : int
+        Frame size, px.
+    center_xy, axis_xy, normal_xy : ndarray, shape (2,)
+        p (px), the squeeze axis a and the unit normal across it ``(a_y, -a_x)``.
+    half_length_px, half_width_px : float
+        L (along a) and W (across a) of the block at rest, px.
+    peak_deflection_px : float
+        The block's peak deflection (the scale of "the object's motion").
+    motion_brightness : float
+        The brightness change the object's motion makes at the texture's
+        gradient: the mean over the block's inside (3 px from its edge) of
+        ``|grad I . u|`` at full squeeze, linear grey levels (first order; 0 for
+        a still block).
+    block_mask : ndarray, shape (rows, cols), bool
+        The block's pixels at rest.
+    block_mean : float
+        The block's mean grey level.
+    """
+
+    rows: int
+    cols: int
+    center_xy: np.ndarray
+    axis_xy: np.ndarray
+    normal_xy: np.ndarray
+    half_length_px: float
+    half_width_px: float
+    peak_deflection_px: float
+    motion_brightness: float
+    block_mask: np.ndarray
+    block_mean: float
+
+
+class Distractor(Protocol):
+    """Something in the scene that is not the object (a shadow, a cable, a flicker): :mod:`.distractors`.
+
+    ``render(frames, scene)`` changes the linear scene frames ``(n, rows, cols)``
+    float32 in place (before the camera's blur and noise); the clip's truth
+    stays that of the block alone.
+    """
+
+    def render(self, frames: np.ndarray, scene: DistractorScene) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -325,7 +379,8 @@ def make_squeeze_clip(*, texture: str | np.ndarray = "brick", background: str | 
                       noise: float = 1.0, tilt_deg: float = 0.0, bulge: float = 0.3, n_frames: int = 243,
                       period_frames: float = 16.0, size: tuple[int, int] = (240, 320),
                       camera: CameraModel | None = None, seed: int = 0,
-                      background_std: float | None = None) -> SqueezeClip:
+                      background_std: float | None = None, levels: np.ndarray | None = None,
+                      distractors: tuple[Distractor, ...] = ()) -> SqueezeClip:
     """Render a squeeze clip of a photographed block and compute its exact truth.
 
     Parameters
@@ -357,6 +412,17 @@ def make_squeeze_clip(*, texture: str | np.ndarray = "brick", background: str | 
         Seeds where the textures are cut, p's offset and the noise.
     background_std : float, optional
         The background's grey-level std (default: ``texture_std``).
+    levels : ndarray, shape (n_frames,), optional
+        The squeeze level of each frame (the fraction of the peak deflection,
+        0..1), replacing the raised cosine ``squeeze_level(n_frames,
+        period_frames)``; e.g. a lagged copy of a command's shape gives a
+        video with a known phase lag.  The truth (flow, nu, mask) follows
+        these levels; ``period_frames`` is then only recorded.
+    distractors : tuple of Distractor
+        Things overlapping the block that are not the object (shadows,
+        cables, light flicker: :mod:`palpate.mocks.distractors`), drawn on the
+        linear scene of every frame before the camera; the truth (flow, nu,
+        mask) stays the block's.
 
     Returns
     -------
@@ -409,19 +475,31 @@ def make_squeeze_clip(*, texture: str | np.ndarray = "brick", background: str | 
     scene = _Scene(rows, cols, p, a, n_vec, disp_field, JAW_THICKNESS_FRAC * rows,
                    width * (1.0 + JAW_OVERHANG_FRAC), _spline(block_tex), _spline(background_tex), _spline(jaw_tex))
 
-    s = squeeze_level(n_frames, period)
+    s = squeeze_level(n_frames, period) if levels is None else _check_levels(levels, n_frames)
     levels, frame_level = np.unique(np.round(s, LEVEL_DECIMALS), return_inverse=True)
     frame_level = frame_level.reshape(-1).astype(np.intp)
     clean = np.stack([scene.render(float(level)) for level in levels])
-    clean = blur(clean, cam.psf_sigma_px)
-    video = apply_camera(clean[frame_level], cam, rng, blurred=True)
+    extras = tuple(distractors)
+    for extra in extras:
+        if not callable(getattr(extra, "render", None)):
+            raise UserError(f"squeeze clip: distractors must have a render(frames, scene) method, got "
+                            f"{type(extra).__name__}")
+    if extras:  # they change every frame: render them on each frame's scene, then blur every frame
+        frames = clean[frame_level]
+        context = _distractor_scene(scene, clean[frame_level[0]], float(levels[frame_level[0]]), deflection)
+        for extra in extras:
+            extra.render(frames, context)
+        video = apply_camera(frames, cam, rng)
+    else:
+        clean = blur(clean, cam.psf_sigma_px)
+        video = apply_camera(clean[frame_level], cam, rng, blurred=True)
 
     fields, objects, jaws0 = [], [], None
-    for level in levels:
+    for index, level in enumerate(levels):
         disp, block, jaw_top, jaw_bottom = scene.truth(float(level))
         fields.append(disp)
         objects.append(block)
-        if jaws0 is None:  # levels are sorted and s(0) = 0 is the smallest: this is frame 0
+        if index == frame_level[0]:  # frame 0's level (the rest, s = 0, for the raised cosine)
             jaws0 = np.stack([jaw_top, jaw_bottom])
     level_fields, level_objects = np.stack(fields), np.stack(objects)
     rest = level_objects[frame_level[0]]
@@ -433,6 +511,32 @@ def make_squeeze_clip(*, texture: str | np.ndarray = "brick", background: str | 
         background=_source_name(background), field=field, deflection_px=deflection, texture_std=contrast,
         noise=read_noise, tilt_deg=tilt, bulge=b, seed=int(seed), level_fields=level_fields,
         level_objects=level_objects, frame_level=frame_level)
+
+
+def _distractor_scene(scene: _Scene, first: np.ndarray, first_level: float, deflection: float) -> DistractorScene:
+    """The scene as distractors see it; the motion's brightness change measured on frame 0's image."""
+    disp, block, _, _ = scene.truth(first_level)
+    gy, gx = np.gradient(first.astype(np.float64))
+    inset = ndimage.binary_erosion(block, iterations=MOTION_BRIGHTNESS_INSET_PX)
+    change = np.abs(gx * disp[..., 0] + gy * disp[..., 1])[inset if inset.any() else block]
+    rest = scene.truth(0.0)[1] if first_level != 0.0 else block
+    return DistractorScene(scene.rows, scene.cols, scene.p.copy(), scene.a.copy(), scene.n.copy(),
+                           scene.field.half_length_px, scene.field.half_width_px, float(deflection),
+                           float(change.mean()) if change.size else 0.0, rest, BLOCK_MEAN)
+
+
+def _check_levels(levels: np.ndarray, n_frames: int) -> np.ndarray:
+    """The given per-frame squeeze levels as float64 (n_frames,), each finite and in 0..1."""
+    try:
+        s = np.asarray(levels, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise UserError("squeeze clip: levels must be an array of numbers (one per frame, 0..1)") from None
+    if s.shape != (n_frames,):
+        raise UserError(f"squeeze clip: levels has shape {s.shape}, need ({n_frames},) (one level per frame)")
+    if not np.all(np.isfinite(s)) or s.min() < 0.0 or s.max() > 1.0:
+        raise UserError(f"squeeze clip: levels must be finite and within 0 .. 1 (got {np.nanmin(s):g} .. "
+                        f"{np.nanmax(s):g})")
+    return s.copy()
 
 
 def _check_fits(p: np.ndarray, a: np.ndarray, n_vec: np.ndarray, disp_field: SqueezeField, rows: int,

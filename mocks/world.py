@@ -9,6 +9,15 @@ its yield strain and fails beyond its crush strain (see
 Strains used for yield and crush are total deformations relative to the
 original rest width: ``(rest_width_0 - opening) / rest_width_0``.  The
 set ratchets: it only grows with the deepest deformation reached.
+
+A viscoelastic object (a standard linear solid: ``relaxation_stiffness_n_per_mm``
+``k1`` and ``relaxation_time_s`` ``tau`` of its spec) carries the force of its
+Maxwell arm ``s`` as state, ``ds/dt = k1 dx/dt - s / tau``.  Between two
+updates the compression is taken to change linearly, for which the update
+is exact, ``s <- s e + k1 tau (dx / dt) (1 - e)`` with ``e = exp(-dt / tau)``
+(stable for any step; a zero step is the arm's instantaneous answer
+``k1 dx``).  The world starts relaxed (``s = 0``) at its first update.
+The force is ``k x**n + c dx/dt + s`` (never negative).
 """
 
 from __future__ import annotations
@@ -56,6 +65,9 @@ class WorldSnapshot:
         Visible extent across the axis / original rest height.
     bulge_ratio : float
         Effective bulge ratio (fill included) used for ``lateral_scale``.
+    relaxation_force_n : float
+        Force of the Maxwell arm, N (0 for an object without one); included
+        in ``force_n``.
     """
 
     t: float
@@ -70,6 +82,7 @@ class WorldSnapshot:
     axial_scale: float
     lateral_scale: float
     bulge_ratio: float
+    relaxation_force_n: float = 0.0
 
 
 class World:
@@ -101,6 +114,7 @@ class World:
         self._opening = math.nan
         self._compression = 0.0
         self._rate = 0.0
+        self._arm = 0.0  # force of the Maxwell arm, N
 
     # -- parameters ------------------------------------------------------------
     @property
@@ -137,6 +151,8 @@ class World:
         rest = self.rest_width_mm
         if drive_opening_mm >= rest:
             return drive_opening_mm, 0.0
+        if self.spec.is_viscoelastic:
+            return self._viscoelastic_contact(drive_opening_mm, series_stiffness_n_per_mm)
         ks = series_stiffness_n_per_mm
         if ks is None:
             return drive_opening_mm, self.elastic_force_n(rest - drive_opening_mm)
@@ -153,6 +169,41 @@ class World:
                 hi = mid
         jaw = 0.5 * (lo + hi)
         return jaw, ks * (jaw - drive_opening_mm)
+
+    def _instant_force_n(self, compression_mm: float) -> float:
+        """Force if the compression jumped to ``compression_mm`` now: the Maxwell arm answers with its spring."""
+        if compression_mm <= 0:
+            return 0.0
+        arm = self._arm + self.spec.relaxation_stiffness_n_per_mm * (compression_mm - self._compression)
+        return max(0.0, self.elastic_force_n(compression_mm) + arm)
+
+    def _viscoelastic_contact(self, drive_opening_mm: float, ks: float | None) -> tuple[float, float]:
+        """:meth:`contact_opening` for an object with a Maxwell arm (its current force included)."""
+        rest = self.rest_width_mm
+        if ks is None:
+            return drive_opening_mm, self._instant_force_n(rest - drive_opening_mm)
+        lo, hi = drive_opening_mm, rest  # spring force rises with the jaw opening, object force falls
+        for _ in range(_BISECTION_STEPS):
+            mid = 0.5 * (lo + hi)
+            if ks * (mid - drive_opening_mm) < self._instant_force_n(rest - mid):
+                lo = mid
+            else:
+                hi = mid
+        jaw = 0.5 * (lo + hi)
+        return jaw, ks * (jaw - drive_opening_mm)
+
+    def _relax(self, compression_mm: float, dt: float) -> None:
+        """Advance the Maxwell arm over ``dt`` s while the compression goes linearly to ``compression_mm``."""
+        k1, tau = self.spec.relaxation_stiffness_n_per_mm, self.spec.relaxation_time_s
+        change = compression_mm - self._compression
+        if dt <= 0:
+            self._arm += k1 * change
+            return
+        ratio = dt / tau
+        decay = math.exp(-ratio)
+        # tau (1 - e) / dt, accurate for small steps
+        follow = -math.expm1(-ratio) / ratio
+        self._arm = self._arm * decay + k1 * change * follow
 
     # -- state -----------------------------------------------------------------
     @property
@@ -185,11 +236,18 @@ class World:
         """Whether the jaws touch the object."""
         return self._compression > 0
 
+    @property
+    def relaxation_force_n(self) -> float:
+        """Force of the Maxwell arm now, N (0 without one; may be negative while unloading)."""
+        return self._arm
+
     def force_n(self) -> float:
-        """Squeeze force on the jaws, N: elastic + damping * rate, >= 0; 0 when not touching."""
+        """Squeeze force on the jaws, N: elastic + damping * rate + Maxwell arm, >= 0; 0 when not touching."""
         if self._compression <= 0:
             return 0.0
-        return max(0.0, self.elastic_force_n(self._compression) + self.spec.damping_n_s_per_mm * self._rate)
+        return max(
+            0.0, self.elastic_force_n(self._compression) + self.spec.damping_n_s_per_mm * self._rate + self._arm
+        )
 
     def update(self, jaw_opening_mm: float, t: float) -> None:
         """The jaws are at ``jaw_opening_mm`` at time ``t`` (s, not decreasing).
@@ -215,6 +273,8 @@ class World:
             _log.warning("%s crushed at strain %.3f (limit %.3f)", spec.name, total_strain, spec.crush_strain)
         compression = max(0.0, self.rest_width_mm - jaw_opening_mm)
         dt = t - self._t if math.isfinite(self._t) else 0.0
+        if spec.is_viscoelastic and math.isfinite(self._t):
+            self._relax(compression, dt)
         self._rate = (compression - self._compression) / dt if dt > 0 else 0.0
         self._compression = compression
         self._opening = float(jaw_opening_mm)
@@ -237,4 +297,5 @@ class World:
             axial_scale=axial,
             lateral_scale=1.0 + self._bulge * (1.0 - axial),
             bulge_ratio=self._bulge,
+            relaxation_force_n=self._arm,
         )

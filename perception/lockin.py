@@ -50,6 +50,10 @@ __all__ = [
     "noise_frequencies",
     "lockin_displacement",
     "solve_displacement",
+    "FrameWarp",
+    "project_frames",
+    "pyramid_down",
+    "upsample_displacement",
 ]
 
 #: noise frequencies are DFT bins at least this many bins away from every harmonic of the stimulus (and from
@@ -159,6 +163,36 @@ def _design(n: int, period_frames: float, n_harmonics: int, noise_freqs: np.ndar
     return np.hstack([harmonics, noise - noise.mean(axis=0)])
 
 
+def project_frames(weights: np.ndarray, frames: np.ndarray,
+                   warp: FrameWarp | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Every pixel's time series projected on ``weights``, chunk by chunk (bounded memory).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (J, n), float32
+        One row of weights over the ``n`` frames per output image.
+    frames : ndarray, shape (n, rows, cols), float32
+    warp : FrameWarp, optional
+        Frames are warped back by it before they are projected.
+
+    Returns
+    -------
+    mean : ndarray, shape (rows, cols), float32
+        The (warped) frames' mean.
+    projected : ndarray, shape (J, rows * cols), float32
+    """
+    n, rows, cols = frames.shape
+    acc = np.zeros((weights.shape[0], rows * cols), np.float32)
+    total = np.zeros(rows * cols, np.float64)
+    for start in range(0, n, CHUNK_FRAMES):
+        stop = min(start + CHUNK_FRAMES, n)
+        chunk = frames[start:stop] if warp is None else warp.frames(frames, start, stop)
+        flat = chunk.reshape(stop - start, -1)
+        acc += weights[:, start:stop] @ flat
+        total += flat.sum(axis=0, dtype=np.float64)
+    return (total / n).astype(np.float32).reshape(rows, cols), acc
+
+
 class _Projector:
     """Accumulates the least-squares projection of frames on the design, chunk by chunk."""
 
@@ -168,20 +202,13 @@ class _Projector:
         self.n, self.n_harmonics, self.noise_freqs = n, n_harmonics, noise_freqs
         self.period_frames = float(period_frames)
 
-    def project(self, frames: np.ndarray, warp: _Warp | None = None) -> HarmonicImages:
+    def project(self, frames: np.ndarray, warp: FrameWarp | None = None) -> HarmonicImages:
         n, rows, cols = frames.shape
-        acc = np.zeros((self.weights.shape[0], rows * cols), np.float32)
-        total = np.zeros(rows * cols, np.float64)
-        for start in range(0, n, CHUNK_FRAMES):
-            stop = min(start + CHUNK_FRAMES, n)
-            chunk = frames[start:stop] if warp is None else warp.frames(frames, start, stop)
-            flat = chunk.reshape(stop - start, -1)
-            acc += self.weights[:, start:stop] @ flat
-            total += flat.sum(axis=0, dtype=np.float64)
+        mean, acc = project_frames(self.weights, frames, warp)
         k = self.n_harmonics
         complex_images = (acc[0::2] - 1j * acc[1::2]).astype(np.complex64).reshape(-1, rows, cols)
         return HarmonicImages(
-            mean=(total / n).astype(np.float32).reshape(rows, cols),
+            mean=mean,
             coefficients=complex_images[:k],
             period_frames=self.period_frames,
             n_frames=n,
@@ -435,19 +462,25 @@ def _modulation(images: HarmonicImages) -> np.ndarray:
     return (power / floor).astype(np.float32)
 
 
-class _Warp:
-    """Frames warped back by the current displacement estimate: ``W_t(x) = I_t(x + d_t(x))``."""
+class FrameWarp:
+    """Frames warped back by a displacement estimate: ``W_t(x) = I_t(x + d_t(x))``.
 
-    def __init__(self, amplitude: np.ndarray, period_frames: float) -> None:
+    ``d_t = Re sum_k D_k exp(2 pi i f_k t)`` with ``amplitude`` D, shape
+    ``(K, rows, cols, 2)`` complex px, at ``frequencies_cpf`` f, shape (K,),
+    cycles per frame (the harmonics ``k / T`` of a period, or a code's lines).
+    """
+
+    def __init__(self, amplitude: np.ndarray, frequencies_cpf: np.ndarray) -> None:
         k, rows, cols, _ = amplitude.shape
         self.real = np.ascontiguousarray(amplitude.real.reshape(k, -1), np.float32)  # (K, rows*cols*2)
         self.imag = np.ascontiguousarray(amplitude.imag.reshape(k, -1), np.float32)
-        self.w = 2.0 * np.pi * np.arange(1, k + 1) / period_frames
+        self.w = 2.0 * np.pi * np.asarray(frequencies_cpf, np.float64)
         gy, gx = np.mgrid[0:rows, 0:cols].astype(np.float32)
         self.grid = (gx, gy)
         self.shape = (rows, cols)
 
     def frames(self, frames: np.ndarray, start: int, stop: int) -> np.ndarray:
+        """Frames ``start .. stop - 1`` of ``frames`` (n, rows, cols) warped back, float32."""
         t = np.arange(start, stop, dtype=np.float64)[:, None]
         cos, sin = np.cos(self.w * t).astype(np.float32), np.sin(self.w * t).astype(np.float32)
         disp = (cos @ self.real - sin @ self.imag).reshape(stop - start, *self.shape, 2)
@@ -481,7 +514,8 @@ def _pyramid_levels(shape: tuple[int, int], levels: int | None) -> int:
     return int(max(0, min(MAX_LEVELS, math.floor(math.log2(max(side, 1) / MIN_LEVEL_SIDE_PX)))))
 
 
-def _pyr_down(frames: np.ndarray) -> np.ndarray:
+def pyramid_down(frames: np.ndarray) -> np.ndarray:
+    """Every frame of ``(n, rows, cols)`` float32 one pyramid level down (half size, rounded up)."""
     rows, cols = frames.shape[1:]
     size = ((cols + 1) // 2, (rows + 1) // 2)
     out = np.empty((frames.shape[0], size[1], size[0]), np.float32)
@@ -490,7 +524,7 @@ def _pyr_down(frames: np.ndarray) -> np.ndarray:
     return out
 
 
-def _upsample(amplitude: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def upsample_displacement(amplitude: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Displacements of a coarser level on a finer grid: resized and scaled by the size ratio."""
     k, rows, cols, _ = amplitude.shape
     out = np.empty((k, *shape, 2), np.complex64)
@@ -550,7 +584,7 @@ def lockin_displacement(
     projector = _Projector(n, period_frames, n_harmonics, noise_frequencies(n, period_frames, noise_count))
     pyramid = [frames]
     for _ in range(_pyramid_levels(frames.shape[1:], levels)):
-        pyramid.append(_pyr_down(pyramid[-1]))
+        pyramid.append(pyramid_down(pyramid[-1]))
     direct = solve_displacement(projector.project(frames), sigma_px=sigma_px, presmooth_px=presmooth_px)
     if len(pyramid) == 1 and iterations == 1:
         return direct
@@ -558,9 +592,9 @@ def lockin_displacement(
     result = direct
     for level_frames in reversed(pyramid):
         if followed is not None:
-            followed = _upsample(followed, level_frames.shape[1:])
+            followed = upsample_displacement(followed, level_frames.shape[1:])
         for _ in range(iterations):
-            warp = None if followed is None else _Warp(followed, period_frames)
+            warp = None if followed is None else FrameWarp(followed, np.arange(1, followed.shape[0] + 1) / period_frames)
             result = solve_displacement(projector.project(level_frames, warp), sigma_px=sigma_px,
                                         presmooth_px=presmooth_px)
             if followed is not None:

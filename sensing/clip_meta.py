@@ -51,6 +51,7 @@ from palpate.config import ConfigError, Validated, load_config
 from palpate.jsonable import to_json, to_plain
 
 __all__ = [
+    "CODED_WAVEFORMS",
     "CLIP_META_VERSION",
     "CLIP_META_SUFFIX",
     "CLIP_SOURCES",
@@ -84,6 +85,9 @@ PERIOD_TOLERANCE = 1e-3
 _MARKER = "palpate_clip:"
 
 
+#: the coded stimuli a clip can carry (analysed against the achieved code, not at one period)
+CODED_WAVEFORMS = ("multisine", "prbs")
+
 @dataclass(frozen=True)
 class ClipStimulus(Validated):
     """The squeeze that was applied.
@@ -91,7 +95,10 @@ class ClipStimulus(Validated):
     Attributes
     ----------
     waveform : str
-        ``raised_cosine`` (``d(t) = A (1 - cos 2 pi t/T) / 2``) or ``unknown``.
+        ``raised_cosine`` (``d(t) = A (1 - cos 2 pi t/T) / 2``), a code (``multisine``, ``prbs``: see
+        :mod:`palpate.actuators.stimulus_codes`; ``period_frames``/``period_s`` are then one repetition of
+        it, and the clip is analysed with the coded matched filter against the achieved depth of the
+        trace beside it) or ``unknown``.
     amplitude_mm : float, optional
         Squeeze amplitude A, mm (commanded, or what ``amplitude_is`` says).
     amplitude_is : str, optional
@@ -101,15 +108,22 @@ class ClipStimulus(Validated):
     cycles : int, optional
         Number of squeeze cycles in the clip.
     phase_rad : float, optional
-        Stimulus phase at the first frame: opening = offset + r cos(2 pi k/T - phase) at frame k.
+        Stimulus phase at the first frame: opening = offset + r cos(2 pi k/T - phase) at frame k
+        (raised cosine only).
+    code : dict
+        A code's own settings (empty for the raised cosine): ``harmonics`` (multisine) or ``order``
+        (prbs), ``seed``, ``repetition_s`` (one repetition, s), ``sine_period_s`` (the raised cosine
+        whose peak speed it matches, s), ``frequencies_hz`` (its lines).
     """
 
-    waveform: str = field(default="raised_cosine", metadata={"choices": ("raised_cosine", "unknown")})
+    waveform: str = field(default="raised_cosine",
+                          metadata={"choices": ("raised_cosine", *CODED_WAVEFORMS, "unknown")})
     amplitude_mm: float | None = field(default=None, metadata={"ge": 0})
     amplitude_is: str | None = None
     achieved_amplitude_mm: float | None = field(default=None, metadata={"ge": 0})
     cycles: int | None = field(default=None, metadata={"ge": 0})
     phase_rad: float | None = None
+    code: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

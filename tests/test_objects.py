@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from palpate.mocks.objects import ObjectSpec
@@ -9,6 +11,7 @@ from palpate.mocks.catalogue import get_object, load_catalogue, parse_catalogue
 from palpate.config import ConfigError
 
 NAMES = ["F1", "F2", "C1", "C2", "C3", "C4", "B1", "B2", "T1", "RIGID", "CLAY"]
+VISCO_NAMES = ["V1", "V2", "V3"]  # the viscoelastic objects of issue 15 (standard linear solids)
 
 ENTRY = """\
 objects:
@@ -25,7 +28,7 @@ objects:
 
 def test_catalogue_has_all_objects_named_by_key() -> None:
     catalogue = load_catalogue()
-    assert list(catalogue) == NAMES
+    assert list(catalogue) == NAMES + VISCO_NAMES
     assert all(spec.name == name for name, spec in catalogue.items())
 
 
@@ -116,3 +119,55 @@ def test_errors_name_key_file_and_line(tmp_path, edit: tuple[str, str], pattern:
 def test_name_must_match_key() -> None:
     with pytest.raises(ConfigError, match="objects.X1.name: must match its key"):
         parse_catalogue(ENTRY.replace("kind: foam", "kind: foam\n    name: Y"))
+
+
+# -- viscoelastic objects (issue 15): the standard linear solid's truth -------------------------------------
+
+def _sls(**extra) -> ObjectSpec:
+    fields = dict(kind="gel", rest_width_mm=50, rest_height_mm=50, stiffness_n_per_mm=0.3, bulge_ratio=0.9,
+                  texture_contrast=10, texture_scale_mm=1, relaxation_stiffness_n_per_mm=0.6, relaxation_time_s=0.12)
+    fields.update(extra)
+    return ObjectSpec(**fields)
+
+
+def test_complex_stiffness_has_the_standard_linear_solid_limits() -> None:
+    spec = _sls()
+    k, k1, tau = 0.3, 0.6, 0.12
+    slow, fast = spec.complex_stiffness(1e-6), spec.complex_stiffness(1e6)
+    assert slow.real == pytest.approx(k, rel=1e-6) and abs(slow.imag) < 1e-5  # relaxed: the equilibrium spring
+    assert fast.real == pytest.approx(k + k1, rel=1e-6) and abs(fast.imag) < 1e-5  # glassy: both springs
+    corner = spec.complex_stiffness(1.0 / (2 * math.pi * tau))  # w tau = 1: k + k1/2 + i k1/2
+    assert corner.real == pytest.approx(k + k1 / 2) and corner.imag == pytest.approx(k1 / 2)
+    # the loss tangent peaks at w tau = sqrt(k / (k + k1)) at k1 / (2 sqrt(k (k + k1)))
+    peak = spec.complex_stiffness(math.sqrt(k / (k + k1)) / (2 * math.pi * tau))
+    assert peak.imag / peak.real == pytest.approx(k1 / (2 * math.sqrt(k * (k + k1))))
+
+
+def test_complex_stiffness_adds_the_dashpot_and_the_tangent_of_a_nonlinear_spring() -> None:
+    spec = _sls(relaxation_stiffness_n_per_mm=0.0, relaxation_time_s=0.0, damping_n_s_per_mm=0.05,
+                stiffness_exponent=1.5)
+    z = spec.complex_stiffness(2.0, compression_mm=4.0)
+    assert z.real == pytest.approx(1.5 * 0.3 * 4.0**0.5)
+    assert z.imag == pytest.approx(2 * math.pi * 2.0 * 0.05)
+    with pytest.raises(ValueError, match="frequency"):
+        spec.complex_stiffness(-1.0)
+    with pytest.raises(ValueError, match="mean compression"):
+        spec.complex_stiffness(1.0, compression_mm=0.0)
+
+
+def test_catalogue_viscoelastic_objects_span_their_stated_loss_tangents() -> None:
+    decade = [0.25, 0.5, 1.0, 2.5]
+    stated = {"V1": (0.3, 0.6), "V2": (0.8, 1.5), "V3": (0.0, 0.1)}  # from their descriptions
+    for name, (low, high) in stated.items():
+        spec = get_object(name)
+        assert spec.is_viscoelastic and not spec.fragile and spec.yield_strain is None
+        tangents = [spec.complex_stiffness(f).imag / spec.complex_stiffness(f).real for f in decade]
+        assert low <= min(tangents) and max(tangents) <= high, (name, tangents)
+    assert not any(get_object(n).is_viscoelastic for n in NAMES)  # the other objects stay purely elastic
+
+
+def test_relaxation_arm_needs_both_parameters() -> None:
+    with pytest.raises(ValueError, match="relaxation_stiffness_n_per_mm and relaxation_time_s"):
+        _sls(relaxation_time_s=0.0)
+    with pytest.raises(ConfigError, match=r"objects.X1.relaxation_time_s: must be >= 0"):
+        parse_catalogue(ENTRY + "    relaxation_stiffness_n_per_mm: 1.0\n    relaxation_time_s: -1\n")

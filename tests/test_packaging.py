@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from palpate.mocks.catalogue import load_catalogue
+
 ROOT = Path(__file__).resolve().parents[1]
 CODE_FOLDERS = ("actuators", "sensing", "perception", "policy", "mocks", "configs")
 _SKIP = shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__", ".pytest_cache",
@@ -80,4 +82,4 @@ def test_installed_wheel_imports_from_its_own_folder(wheel: Path, tmp_path: Path
                          cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-2000:]
     where, count = run.stdout.split()
-    assert Path(where).is_relative_to(target) and int(count) == 11
+    assert Path(where).is_relative_to(target) and int(count) == len(load_catalogue())  # the wheel ships every object

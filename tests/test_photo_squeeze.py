@@ -257,3 +257,127 @@ def test_zero_deflection_is_a_still_scene():
     assert np.isnan(clip.nu)
     assert not clip.flow_truth.any()
     assert np.array_equal(clip.video[0], clip.video[SHORT["n_frames"] // 2])  # jaws and block at rest throughout
+
+
+def test_lagged_levels_give_a_clip_whose_truth_lags_by_as_much():
+    lag = 2  # frames
+    t = np.arange(SHORT["n_frames"], dtype=np.float64)
+    lagged = 0.5 * (1.0 - np.cos(2.0 * np.pi * (t - lag) / SHORT["period_frames"]))
+    ref, late = _ideal(deflection_px=2.0), _ideal(deflection_px=2.0, levels=lagged)
+    np.testing.assert_array_equal(late.squeeze, lagged)
+    # the same level pairs, `lag` frames later: flow, frames and masks are frame t - lag's of the raised cosine
+    np.testing.assert_allclose(late.flow_truth[lag:], ref.flow_truth[:-lag], atol=1e-6)
+    np.testing.assert_allclose(late.video[lag:], ref.video[:-lag], atol=1e-3)
+    period = int(SHORT["period_frames"])
+    assert np.array_equal(late.mask, ref.object_mask_at(period - lag)) and not np.array_equal(late.mask, ref.mask)
+    # the lag shows as a phase of the truth flow at the stimulus frequency: 2 pi lag / T
+    inside = cv2.erode(ref.mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    whole = 2 * period  # whole cycles of frame pairs (no leakage)
+    phasor = np.exp(-2j * np.pi * np.arange(whole) / SHORT["period_frames"])
+    y, x = np.mgrid[0:SMALL[0], 0:SMALL[1]]
+    inward = -np.sign((x - ref.center_xy[0]) * ref.axis_xy[0] + (y - ref.center_xy[1]) * ref.axis_xy[1])[inside]
+
+    def phase(clip) -> float:  # of the inward axial flow (the squeeze) over the block's inside
+        axial = clip.flow_truth[:whole] @ clip.axis_xy.astype(np.float32)
+        return float(np.angle(np.sum(phasor[:, None] * axial[:, inside] * inward)))
+    assert np.angle(np.exp(1j * (phase(ref) - phase(late)))) == pytest.approx(2 * np.pi * lag / period, abs=0.05)
+    assert late.nu == pytest.approx(ref.nu, abs=0.01)  # eq. 7 of the same motion
+
+
+def test_a_coded_level_sequence_is_rendered_with_its_truth():
+    rng = np.random.default_rng(5)
+    levels = rng.uniform(0.0, 1.0, SHORT["n_frames"])
+    clip = _ideal(deflection_px=2.0, levels=levels, tilt_deg=8.0)
+    for t in (3, 11):
+        residual, still = _warp_residual(clip, t)
+        assert residual < 0.03 * still, (t, residual, still)
+    np.testing.assert_allclose(clip.flow_truth[4], clip.level_fields[clip.frame_level[4]] * (levels[5] - levels[4]),
+                               atol=1e-5)
+
+
+@pytest.mark.parametrize("levels, words", [
+    (np.zeros(SHORT["n_frames"] - 1), "shape"),
+    (np.full(SHORT["n_frames"], 1.2), "0 .. 1"),
+    (np.r_[np.zeros(SHORT["n_frames"] - 1), np.nan], "0 .. 1"),
+    (np.zeros((SHORT["n_frames"], 2)), "shape"),
+])
+def test_bad_levels_are_one_clear_error(levels, words):
+    with pytest.raises(UserError, match="levels") as info:
+        make_squeeze_clip(**SHORT, levels=levels)
+    assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def _with_and_without(distractor, **kwargs):
+    base = {"deflection_px": 2.0, "n_frames": 32, "period_frames": 8.0, "size": SMALL, "tilt_deg": 6.0, **kwargs}
+    clean = make_squeeze_clip(noise=0.0, camera=CameraModel.ideal(), **base)
+    dirty = make_squeeze_clip(noise=0.0, camera=CameraModel.ideal(), distractors=(distractor,), **base)
+    return clean, dirty
+
+
+@pytest.mark.parametrize("kind", ["shadow", "cable", "flicker"])
+def test_a_distractor_overlaps_the_block_and_leaves_the_truth_alone(kind):
+    from palpate.mocks.distractors import make_distractor
+
+    clean, dirty = _with_and_without(make_distractor(kind, 0.1, 3.0))
+    assert dirty.nu == clean.nu and np.array_equal(dirty.flow_truth, clean.flow_truth)
+    assert np.array_equal(dirty.mask, clean.mask)
+    changed = np.abs(dirty.video - clean.video).max(axis=0) > 1.0
+    assert np.count_nonzero(changed & clean.mask) > 0.05 * clean.mask.sum()  # it overlaps the block
+    if kind == "flicker":  # on the block's region only (its soft edge aside)
+        assert np.count_nonzero(changed & ~clean.mask) < 0.3 * np.count_nonzero(changed & clean.mask)
+
+
+def test_the_cable_swings_by_3x_the_peak_deflection():
+    from palpate.mocks.distractors import Cable
+
+    clean, dirty = _with_and_without(Cable(frequency_cpf=1.0 / 16.0, motion=3.0, angle_deg=0.0, offset_frac=0.0),
+                                     tilt_deg=0.0, n_frames=17)
+    row = int(round(clean.center_xy[1]))  # a vertical cable crossing the block's middle row
+    darkening = clean.video[:, row, :] - dirty.video[:, row, :]  # (frames, cols)
+    cols = np.arange(darkening.shape[1], dtype=np.float64)
+    where = (darkening * cols).sum(axis=1) / darkening.sum(axis=1)  # the cable's centre in each frame
+    swing = where - where[0]
+    assert np.ptp(swing) == pytest.approx(2 * 3.0 * clean.peak_deflection_px, rel=0.05)
+    assert np.argmax(np.abs(swing)) in (4, 12)  # a quarter period of 16 frames: the swing's extremes
+
+
+def test_the_flicker_strength_is_3x_the_brightness_change_of_the_motion():
+    from palpate.mocks.distractors import Flicker
+
+    clean, dirty = _with_and_without(Flicker(frequency_cpf=0.125, motion=3.0, region="frame"), n_frames=9)
+    inside = cv2.erode(clean.mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    ratio = (dirty.video[:, inside] / clean.video[:, inside]).mean(axis=1) - 1.0  # the light's modulation m cos
+    m = 0.5 * np.ptp(ratio)
+    # the block's brightness change from rest to full squeeze (frame 4 at period 8), measured on the frames
+    motion_change = np.abs(clean.video[4] - clean.video[0])[inside].mean()
+    assert m * 128.0 == pytest.approx(3.0 * motion_change, rel=0.15)  # first order vs the whole change
+    assert ratio[0] == pytest.approx(m, rel=1e-3)  # cos: at its peak at frame 0
+
+
+@pytest.mark.parametrize("make, name", [
+    (lambda: __import__("palpate.mocks.distractors", fromlist=["Cable"]).Cable(frequency_cpf=0.7), "frequency_cpf"),
+    (lambda: __import__("palpate.mocks.distractors", fromlist=["ShadowBand"]).ShadowBand(0.1, depth=2.0), "depth"),
+    (lambda: __import__("palpate.mocks.distractors", fromlist=["Flicker"]).Flicker(0.1, region="sky"), "region"),
+    (lambda: __import__("palpate.mocks.distractors", fromlist=["make_distractor"]).make_distractor("smoke", 0.1),
+     "smoke"),
+])
+def test_bad_distractors_are_one_clear_error(make, name):
+    with pytest.raises(UserError, match=name) as info:
+        make()
+    assert "\n" not in str(info.value)
+
+
+def test_a_distractor_without_a_render_method_is_refused():
+    with pytest.raises(UserError, match="render"):
+        make_squeeze_clip(**SHORT, distractors=("cable",))
+
+
+def test_the_distractors_share_no_code_with_the_renderer_or_the_estimator():
+    allowed = {"palpate.errors", "palpate.mocks.photo_squeeze"}
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "mocks" / "distractors.py").read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        targets = ([alias.name for alias in node.names] if isinstance(node, ast.Import)
+                   else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+        for target in targets:
+            if target.startswith("palpate"):
+                assert target in allowed, f"mocks/distractors.py imports {target}"

@@ -73,6 +73,12 @@ probe:
     amplitude_start_mm: 0.5
     amplitude_step_mm: 0.5
     amplitude_max_mm: 4.0
+  # spectroscopy:             # optional phase after "enough" (palpate.policy.loop.rig.SpectroscopySettings)
+  #   enabled: true            # or --set probe.spectroscopy.enabled=true; off by default
+  #   periods_s: [10.0, 5.0, 2.0, 1.0]   # 0.1-1 Hz: the bridge follows 1 s squeezes
+  #   cycles: 3
+  #   amplitude_fraction: 0.25 # of the accepted window's amplitude, below a preload of
+  #   preload_fraction: 0.75   # 0.75 of it past contact (a damped object stays on the jaws)
 
 decision:
   lift_effort: 10.0          # percent of the gripper's maximum force

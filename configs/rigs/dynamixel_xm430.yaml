@@ -73,6 +73,12 @@ probe:
     cycles: 4
     period_frames: 15           # 4 Hz at 60 fps
     settle_s: 0.2
+  # spectroscopy:             # optional phase after "enough" (palpate.policy.loop.rig.SpectroscopySettings)
+  #   enabled: true            # or --set probe.spectroscopy.enabled=true; off by default
+  #   periods_s: [2.0, 1.0, 0.5, 0.2]   # 0.5-5 Hz at 60 fps
+  #   cycles: 3
+  #   amplitude_fraction: 0.25 # of the accepted window's amplitude, below a preload of
+  #   preload_fraction: 0.75   # 0.75 of it past contact (a damped object stays on the jaws)
 
 decision:
   lift_effort: 300.0            # mA

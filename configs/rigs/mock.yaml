@@ -71,6 +71,7 @@ probe:
     rest_effort_drop: 0.5
     peak_effort_drop: 0.3
     confirm_readings: 3      # a collapse of effort while pressing must last 3 readings
+    recovery_hold_s: 1.0     # a fall of the rest effort is read again after this hold (relaxation recovers)
   convergence:
     tolerance: 0.04          # nu and normalized statistics agree within this between windows
     min_windows: 2
@@ -84,6 +85,16 @@ probe:
     hold_s: 0.1
     rest_s: 0.3
   release_clearance_mm: 10.0
+  spectroscopy:              # optional phase after "enough", before the grip check (off: runs unchanged)
+    enabled: false           # --set probe.spectroscopy.enabled=true
+    periods_s: [2.0, 1.0, 0.5, 0.2]  # a decade, 0.5-5 Hz; each at least 5 frames (0.083 s at 60 fps)
+    cycles: 3                # per period; the first is left out of the lock-in (a transient)
+    amplitude_fraction: 0.25 # squeeze amplitude, of the accepted window's (clipped to the limits at each speed)
+    preload_fraction: 0.75   # squeezes start this far past contact (of the window's amplitude): a damped
+                             # object stays on the jaws; preload + amplitude <= 1: never deeper than the window
+    move_speed_mm_s: 5.0     # to the preload and back
+    settle_s: 0.5            # rest at the preload before and after each period, and at contact at the end
+    visual: true             # also the visible strain per mm of squeeze, from the frames
 
 decision:
   lift_effort: 2.0           # N needed to hold the object for lifting

@@ -9,7 +9,10 @@ What is analysed (:func:`load_clip`):
 * a ``palpate probe`` run folder: its last accepted window (else its last
   window with frames), at the period and gain the loop used, over its
   whole cycles; ``RUN/window_003.mkv`` (or any file of that window, or an
-  old run's ``window_003.npz``) picks one window;
+  old run's ``window_003.npz``) picks one window; a run with a spectroscopy
+  phase also gets its frequency response printed as a table (``--json``:
+  the ``frequency_response`` key) and, with ``--out``, drawn
+  (``frequency_response.png``);
 * a ROS bag (a ROS 2 bag folder or a ROS 1 ``.bag``) with ``--topic``: the
   camera topic is imported first (``palpate rosbag import``).
 
@@ -41,7 +44,7 @@ from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings, anal
 from palpate.config import load_config
 from palpate.policy.loop.records import RECORDS_FILE, read_run
 from palpate.policy.loop.recording import read_window
-from palpate.sensing.clip_meta import ClipMeta, find_clip_meta, meta_path_for
+from palpate.sensing.clip_meta import CODED_WAVEFORMS, ClipMeta, find_clip_meta, meta_path_for
 from palpate.sensing.video_file import read_video
 
 HELP = ("analyse a video of a periodic squeeze (or a probe run's window, or a ROS bag's camera topic): nu, "
@@ -310,8 +313,10 @@ def run(args: argparse.Namespace) -> int:
     video, fps = clip.video, clip.fps
     if args.roi is not None:
         check_roi_in_frame(args.roi, video.shape[1:], args.video)
-    period = stimulus_period(clip, period_frames=args.period_frames, frequency_hz=args.frequency_hz)
     gain = args.gain if args.gain is not None else (clip.meta.gain if clip.meta is not None else None)
+    if _is_coded(clip):
+        return _print_summary(_coded_window_summary(args, clip, settings, gain), args.json)
+    period = stimulus_period(clip, period_frames=args.period_frames, frequency_hz=args.frequency_hz)
     phase = args.stimulus_phase
     if phase is None and clip.meta is not None and args.period_frames is None and args.frequency_hz is None:
         phase = clip.meta.stimulus.phase_rad  # only valid at the metadata's own period
@@ -323,15 +328,91 @@ def run(args: argparse.Namespace) -> int:
     summary.update(video=str(args.video), fps=fps)
     if clip.meta_path is not None:
         summary["metadata"] = str(clip.meta_path)
+    spectro = _spectroscopy(args.video) if args.topic is None else None
     if args.out:
         from palpate.policy.cli.figures_analysis import write_analysis_figures
 
         summary["figures"] = [str(p) for p in write_analysis_figures(result, args.out, settings.filter)]
+        if spectro is not None:
+            from palpate.policy.cli.report_figures import write_frequency_response_png
+
+            written = write_frequency_response_png(args.video, args.out)
+            if written is not None:
+                summary["figures"].append(str(written))
+    if spectro is not None:
+        summary["frequency_response"] = spectro.get("points") or []
     if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_table({k: v for k, v in summary.items() if k != "frequency_response"})
+        if spectro is not None:
+            _print_frequency_table(Path(args.video), spectro)
+    return 0
+
+
+def _is_coded(clip: LoadedClip) -> bool:
+    """Whether the clip's metadata names a coded stimulus (a multi-sine or m-sequence window of a probe)."""
+    return clip.meta is not None and clip.meta.stimulus.waveform in CODED_WAVEFORMS
+
+
+def _coded_window_summary(args: argparse.Namespace, clip: LoadedClip, settings: AnalysisSettings,
+                          gain: float | None) -> dict:
+    """A coded window analysed as the loop did: the coded filter against the achieved depth of its trace."""
+    given = [name for name in ("period_frames", "frequency_hz", "center", "axis", "roi", "stimulus_phase", "out")
+             if getattr(args, name) is not None]
+    if given:
+        raise UserError(f"{args.video}: a coded window ({clip.meta.stimulus.waveform}) is analysed against its own "
+                        f"recorded stimulus, which finds p, a and the object itself; drop --"
+                        f"{given[0].replace('_', '-')}")
+    if clip.meta_path is None or not clip.meta_path.with_suffix(".trace.csv").is_file():
+        raise UserError(f"{args.video}: a coded window needs its trace (the achieved squeeze) beside it, "
+                        f"{clip.meta_path.with_suffix('.trace.csv') if clip.meta_path else 'a probe window'}")
+    from palpate.policy.loop.window import analyze_window, recording_of_phase
+
+    phase = read_window(clip.meta_path.parent, clip.meta_path.name)
+    analysis = analyze_window(recording_of_phase(phase), 1.0 if gain is None else float(gain), settings)
+    summary = dict(analysis.summary())
+    summary.update(video=str(args.video), fps=clip.fps, metadata=str(clip.meta_path))
+    return summary
+
+
+def _print_summary(summary: dict, as_json: bool) -> int:
+    if as_json:
         print(json.dumps(summary))
     else:
         _print_table(summary)
     return 0
+
+
+def _spectroscopy(path: Path) -> dict | None:
+    """The ``spectroscopy`` record of a run folder (None: not a run folder, or no spectroscopy phase)."""
+    path = Path(path)
+    if not (path.is_dir() and (path / RECORDS_FILE).is_file()):
+        return None
+    from palpate.policy.cli.report_run import spectroscopy_record
+
+    return spectroscopy_record(read_run(path))
+
+
+def _print_frequency_table(run_dir: Path, record: dict) -> None:
+    """The run's frequency response, one line per frequency (with the simulated object's truth when known)."""
+    from palpate.policy.cli.report_run import frequency_rows, frequency_truth
+
+    truth = frequency_truth(read_run(run_dir), record)
+    header, rows = frequency_rows(record, truth)
+    print()
+    print(f"frequency response (spectroscopy, median loss tangent "
+          f"{'-' if record.get('loss_tangent') is None else format(record['loss_tangent'], '.3g')}"
+          + ("" if truth is None else f"; truth: the mock world's {truth.object_name}"
+             + ("" if truth.finger_stiffness_n_per_mm is None else
+                f" through its {truth.finger_stiffness_n_per_mm:g} N/mm fingers")) + ")")
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
+    for row in rows:
+        print("  ".join(v.rjust(w) for v, w in zip(row, widths)))
+    for step in record.get("steps") or []:
+        if step.get("problem"):
+            print(f"period {step.get('period_s'):g} s: {step['problem']}")
 
 
 def _import_bag(args: argparse.Namespace) -> LoadedClip:

@@ -3,7 +3,10 @@
 The rig is a shipped rig by name (``--config dynamixel_xm430``; ``palpate
 config show NAME`` lists its settings) or a rig file.  Standard output gets
 the rig's limits, the run folder and, at the end, one summary line (object,
-status, decision, nu, stiffness with its unit, run folder); ``--json``
+status, decision, nu, stiffness with its unit, run folder); with the
+spectroscopy phase (``--set probe.spectroscopy.enabled=true``) the run
+folder also gets ``frequency_response.png`` (magnitude and phase of the
+complex stiffness against frequency, with a simulated object's truth); ``--json``
 prints the whole result as one JSON object instead (and the lines above go
 to standard error).  The live table (one line per window: A, G, E, SNR, nu
 and what the ramp decided) is printed on standard error when it is a
@@ -175,12 +178,33 @@ def summary_line(result: ProbeResult, object_label: str, *, dry_run: bool = Fals
     fit = result.stiffness
     parts.append(f"stiffness {fit.slope:.3g} {fit.unit}{' (simulated)' if dry_run else ''}" if fit is not None
                  else "stiffness -")
+    if result.frequency_response is not None:
+        from palpate.policy.loop.spectroscopy import median_loss_tangent
+
+        tangent = median_loss_tangent(result.frequency_response)
+        damped = decision is not None and decision.damped
+        parts.append("loss tangent -" if tangent is None else
+                     f"loss tangent {round(tangent, 3) + 0.0:.3f}{' (damped, fluid-like)' if damped else ''}")
     if result.dry_run is not None:
         clamped = result.dry_run.commands_clamped
         parts.append(f"dry run {'ok' if result.dry_run.ok else 'FAILED'} "
                      f"({'?' if clamped is None else clamped} commands clamped)")
     parts.append(f"run folder {result.run_dir}")
     return "; ".join(parts)
+
+
+def _write_frequency_figure(run_dir: str, *, err: bool) -> None:
+    """``frequency_response.png`` in the run folder (a missing ``figures`` extra is said, not raised)."""
+    from palpate.errors import PalpateError
+    from palpate.policy.cli.report_figures import write_frequency_response_png
+
+    try:
+        path = write_frequency_response_png(run_dir)
+    except (PalpateError, OSError) as exc:
+        say(f"frequency response figure not written: {exc}", err=True)
+        return
+    if path is not None:
+        say(f"frequency response: {path}", err=err)
 
 
 def _stderr_is_terminal() -> bool:
@@ -242,6 +266,8 @@ def _run(args: argparse.Namespace, stop: StopRequest) -> int:
             close = getattr(listener, "close", None)
             if close is not None:
                 close()
+    if result.frequency_response is not None and result.run_dir is not None:
+        _write_frequency_figure(result.run_dir, err=info)
     if args.json:
         say(json.dumps(to_json(result), indent=2))
     if result.status.is_fault:

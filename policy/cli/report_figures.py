@@ -1,5 +1,5 @@
 """Figures of one probe for its report, as PNG bytes: the probe's curves, the stiffness fit, the grip check,
-E / SNR / nu per window.
+E / SNR / nu per window, the frequency response of the spectroscopy phase.
 
 Drawn with matplotlib's object API (no pyplot state), extra ``figures``.
 Each function returns None when the run has nothing to draw (no trace, no
@@ -13,14 +13,23 @@ import math
 
 import numpy as np
 
-from palpate.drivers import require_extra
-from palpate.policy.cli.report_run import RunReport
+from pathlib import Path
 
-__all__ = ["probe_curves_png", "stiffness_png", "grip_check_png", "windows_png", "DPI"]
+from palpate.atomic import atomic_write_bytes
+from palpate.drivers import require_extra
+from palpate.policy.cli.report_run import FrequencyTruth, RunReport, frequency_truth, spectroscopy_record
+from palpate.policy.loop.records import RunRecords, read_run
+
+__all__ = ["probe_curves_png", "stiffness_png", "grip_check_png", "windows_png", "frequency_response_png",
+           "write_frequency_response_png", "FREQUENCY_RESPONSE_PNG", "DPI"]
+
+#: the frequency-response figure's file name in a run folder (``palpate probe`` writes it)
+FREQUENCY_RESPONSE_PNG = "frequency_response.png"
 
 #: resolution of the embedded figures: sharp on a laptop screen, ~50-100 kB a figure
 DPI = 90
-_PHASE_COLOURS = {"approach": "0.85", "reference": "#cfe3f5", "window": "#fde7c8", "grip_check": "#e3d4f0"}
+_PHASE_COLOURS = {"approach": "0.85", "reference": "#cfe3f5", "window": "#fde7c8", "grip_check": "#e3d4f0",
+                  "spectroscopy_step": "#d5efd5", "spectroscopy": "#eef7ee"}
 
 
 def _figure(width_in: float, height_in: float, rows: int = 1, cols: int = 1, **kwargs):
@@ -83,7 +92,10 @@ def probe_curves_png(report: RunReport, events: tuple[str, ...] | None = None, t
     for phase, a, b in spans:
         for ax in (opening, effort):
             ax.axvspan(a, b, color=_PHASE_COLOURS.get(phase.event, "0.9"), alpha=0.6, lw=0)
-        label = phase.name.replace("window_", "w").replace("grip_check", "grip").replace("reference", "ref")
+        label = (phase.name.replace("window_", "w").replace("grip_check", "grip").replace("reference", "ref")
+                 .replace("spectroscopy_moves", "preload").replace("spectroscopy_", "s"))
+        if phase.event == "spectroscopy":  # the moves span the whole phase: its shade is the steps' background
+            continue
         narrow = (b - a) < 0.06 * max(total, 1e-9)  # a short phase's name stands upright so names do not overlap
         opening.text(0.5 * (a + b), 1.01, label, transform=opening.get_xaxis_transform(), ha="center", va="bottom",
                      fontsize=7, rotation=90 if narrow else 0)
@@ -93,7 +105,9 @@ def probe_curves_png(report: RunReport, events: tuple[str, ...] | None = None, t
     opening.legend(loc="lower left", fontsize=8)
     effort.set_ylabel(f"effort ({report.effort_unit})")
     effort.set_xlabel("time (s, rig clock)")
-    fig.suptitle(title or "The whole probe: approach, reference, windows, grip check (shaded)", fontsize=10)
+    spectro = any(p.event.startswith("spectroscopy") for p, _ in traces)
+    fig.suptitle(title or "The whole probe: approach, reference, windows, "
+                 + ("spectroscopy (s), " if spectro else "") + "grip check (shaded)", fontsize=10)
     return _png(fig)
 
 
@@ -208,3 +222,98 @@ def windows_png(report: RunReport) -> bytes | None:
     fig.suptitle("Per window and gain: E, SNR and ν" + (f" (E must also exceed {null:g}× the still reference's)"
                                                       if null else ""), fontsize=10)
     return _png(fig)
+
+
+def _column(points: list[dict], key: str) -> np.ndarray:
+    return np.array([np.nan if p.get(key) is None else float(p[key]) for p in points], float)
+
+
+def frequency_response_png(run: RunRecords, *, truth: FrequencyTruth | None = None) -> bytes | None:
+    """Magnitude and phase of the complex stiffness (and of the visible strain) against frequency.
+
+    Log frequency axis; the measured points with their standard deviations,
+    and, for a simulated object, the mock world's truth (the object alone,
+    and through the mock's compliant fingers when they are: what the
+    gripper's position sensor sees).  The phase panel marks the loss
+    tangent above which the decision calls an object damped.  None when the
+    run has no spectroscopy record with points.
+
+    Parameters
+    ----------
+    run : RunRecords
+    truth : FrequencyTruth, optional
+        Default: :func:`~palpate.policy.cli.report_run.frequency_truth` of the run.
+    """
+    from palpate.policy.loop.decision import DAMPED_LOSS_TANGENT
+
+    record = spectroscopy_record(run)
+    points = [p for p in (record or {}).get("points") or [] if p.get("frequency_hz")]
+    if not points:
+        return None
+    truth = frequency_truth(run, record) if truth is None else truth
+    unit = record.get("effort_unit") or "effort unit"
+    f = _column(points, "frequency_hz")
+    fig, axes = _figure(8, 6.2, 2, 1, sharex=True)
+    mag, phase = axes[0, 0], axes[1, 0]
+    mag.errorbar(f, _column(points, "stiffness_magnitude"), yerr=_column(points, "stiffness_std"), fmt="o",
+                 color="C0", ms=6, capsize=3, label="|K*| measured (effort / measured compression)")
+    phase.plot(f, np.degrees(_column(points, "stiffness_phase_rad")), "o", color="C0", ms=6,
+               label="phase of K* (effort ahead of compression)")
+    if truth is not None:
+        ft = np.asarray(truth.frequency_hz, float)
+        k = np.asarray(truth.stiffness, complex)
+        mag.plot(ft, np.abs(k), "-", color="k", lw=1.2, label=f"truth: {truth.object_name} alone")
+        phase.plot(ft, np.degrees(np.angle(k)), "-", color="k", lw=1.2, label=f"truth: {truth.object_name} alone")
+        if truth.through_fingers is not None:
+            kf = np.asarray(truth.through_fingers, complex)
+            seen = f"truth through the fingers ({truth.finger_stiffness_n_per_mm:g} N/mm in series)"
+            mag.plot(ft, np.abs(kf), "--", color="0.35", lw=1.2, label=seen)
+            phase.plot(ft, np.degrees(np.angle(kf)), "--", color="0.35", lw=1.2, label=seen)
+    strain = _column(points, "strain_ratio_magnitude")
+    handles = []
+    if np.isfinite(strain).any():
+        twin = mag.twinx()
+        handles = twin.plot(f, strain, "s", color="C2", ms=5, label="|visible strain| per mm of commanded squeeze")
+        twin.set_ylabel("visible strain per mm (1/mm)", color="C2")
+        twin.tick_params(axis="y", colors="C2")
+        lag = _column(points, "strain_lag_rad")
+        phase.plot(f, np.degrees(lag), "s", color="C2", ms=5,
+                   label="visible strain's lag behind the commanded squeeze (the gripper's own lag included)")
+    damped = math.degrees(math.atan(DAMPED_LOSS_TANGENT))
+    phase.axhline(damped, color="C3", ls=":", lw=1,
+                  label=f"damped above: loss tangent {DAMPED_LOSS_TANGENT:g} ({damped:.1f}°)")
+    from matplotlib.ticker import FuncFormatter
+
+    mag.set_xscale("log")
+    plain = FuncFormatter(lambda value, _pos: f"{value:g}")
+    phase.xaxis.set_major_formatter(plain)
+    phase.xaxis.set_minor_formatter(plain)
+    phase.tick_params(axis="x", which="minor", labelsize=7)
+    mag.set_ylabel(f"|K*| ({unit}/mm)")
+    own, labels = mag.get_legend_handles_labels()
+    mag.legend(own + handles, labels + [h.get_label() for h in handles], fontsize=7, loc="center right")
+    phase.set_ylabel("phase (degrees)")
+    phase.set_xlabel("frequency (Hz, log)")
+    phase.legend(fontsize=7, loc="best")
+    median = record.get("loss_tangent")
+    obj = f"{truth.object_name} (simulated)" if truth is not None else "the object"
+    fig.suptitle(f"Frequency response of {obj}: complex stiffness"
+                 + (f", median loss tangent {median:.3g}" if isinstance(median, (int, float)) else ""), fontsize=10)
+    return _png(fig)
+
+
+def write_frequency_response_png(run_dir: str | Path, out_dir: str | Path | None = None) -> Path | None:
+    """Write :data:`FREQUENCY_RESPONSE_PNG` of a run folder (into ``out_dir``, default the run folder).
+
+    Returns
+    -------
+    Path or None
+        The file written; None when the run has no frequency response.
+    """
+    png = frequency_response_png(read_run(run_dir))
+    if png is None:
+        return None
+    path = Path(out_dir if out_dir is not None else run_dir) / FREQUENCY_RESPONSE_PNG
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, lambda fh: fh.write(png))
+    return path

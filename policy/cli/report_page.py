@@ -8,7 +8,9 @@ mailed, archived with the run, or opened offline.
 A run's page: the summary (object, status, decision, nu, stiffness, the rig
 and its units), the probe's curves, effort against opening with the
 stiffness fit, the grip check, E / SNR / nu per window with the ramp's
-thresholds, Figs 5-9 of the analysed window (the last one the ramp
+thresholds, the frequency response of the spectroscopy phase (when the run
+had one: magnitude and phase against frequency, a simulated object's
+truth beside it, and its table), Figs 5-9 of the analysed window (the last one the ramp
 accepted, re-analysed from its recording as the loop did, see
 :mod:`palpate.policy.cli.report_replay`) and its magnified clip.  A run
 killed halfway gets the same page as far as its records go, headed by what
@@ -42,7 +44,14 @@ from palpate.policy.cli.report_replay import (
     settings_with,
     window_records,
 )
-from palpate.policy.cli.report_run import RunReport, fmt, gather_run
+from palpate.policy.cli.report_run import (
+    RunReport,
+    fmt,
+    frequency_rows,
+    frequency_truth,
+    gather_run,
+    spectroscopy_record,
+)
 from palpate.policy.loop.records import RECORDS_FILE, RunRecords, read_run
 from palpate.sensing.clip_meta import ClipMeta, find_clip_meta, is_clip_meta
 
@@ -265,6 +274,9 @@ def run_page(run: RunRecords | str | Path, *, overrides: Sequence[str] = (),
         + f'<p class="note">The ramp accepts a window when E ≥ {fmt(th.get("energy_threshold"))} px²/frame², '
           f'SNR ≥ {fmt(th.get("snr_threshold"))}, the motion is periodic and E is at least '
           f'{fmt(th.get("null_ratio"))}× the still reference\'s at the same G.</p>' + _windows_table(report)))
+    spectro = spectroscopy_record(run)
+    if spectro is not None:
+        sections.append(("frequency-response", "Frequency response (spectroscopy)", _frequency_section(run, spectro)))
     analysis_html, clip_html = _analysed_sections(run, chosen)
     sections.append(("analysis", "Figs 5-9 of the analysed window", analysis_html))
     sections.append(("clip", "Magnified clip", clip_html))
@@ -276,6 +288,35 @@ def run_page(run: RunRecords | str | Path, *, overrides: Sequence[str] = (),
                     f"{'yes' if run.stop else 'no'}{', last line torn' if run.torn else ''}"),
         ("files", ", ".join(files))])))
     return _page(f"palpate report: {run.path.name}", report.warnings, sections)
+
+
+def _frequency_section(run: RunRecords, record: dict[str, Any]) -> str:
+    """The spectroscopy phase: its figure, its table and each step's problem."""
+    truth = frequency_truth(run, record)
+    header, rows = frequency_rows(record, truth)
+    steps = record.get("steps") or []
+    problems = "".join(f'<p class="note">Period {fmt(s.get("period_s"), 3)} s: {_e(s["problem"])}</p>'
+                       for s in steps if s.get("problem"))
+    if not record.get("points"):
+        about = ""
+    elif truth is None:
+        about = "No truth is drawn: the object is not a simulated catalogue object (or is a filled container)."
+    else:
+        about = (f"Truth: the mock world's {_e(truth.object_name)} at its mean compression "
+                 f"{fmt(truth.compression_mm, 3)} mm"
+                 + ("" if truth.finger_stiffness_n_per_mm is None else
+                    f", alone and through the mock's {fmt(truth.finger_stiffness_n_per_mm)} N/mm fingers (what the "
+                    "gripper's position sensor measures; the table's truth columns are the latter)") + ".")
+    intro = (f'<p>After "enough": {len(steps)} period{"" if len(steps) == 1 else "s"} of '
+             f'{_e(record.get("cycles"))} cycles each, squeezing '
+             f'{fmt(record.get("amplitude_fraction"), 3)} × the accepted window\'s amplitude below a preload of '
+             f'{fmt(record.get("preload_mm"), 3)} mm past contact; effort against measured compression by a '
+             f'lock-in at each frequency (the first cycle left out). {about}</p>')
+    figure = _figure(figures.frequency_response_png(run, truth=truth), "frequency response: magnitude and phase",
+                     "No frequency was measured (see the notes below).")
+    if not record.get("complete", True):
+        intro += '<div class="warn">The phase was cut short: only the steps recorded before the stop.</div>'
+    return intro + figure + _grid(header, rows) + problems
 
 
 def _analysed_sections(run: RunRecords, chosen: ReplayPlan) -> tuple[str, str]:

@@ -33,7 +33,7 @@ from palpate.jsonable import to_plain
 from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings
 from palpate.policy.loop.recording import read_window
 from palpate.policy.loop.records import RunRecords, read_run
-from palpate.policy.loop.window import WindowAnalysis, WindowRecording, analyze_window
+from palpate.policy.loop.window import WindowAnalysis, WindowRecording, analyze_window, stimulus_fields
 
 __all__ = ["WindowNumbers", "ReplayRow", "ReplayPlan", "replay_settings", "settings_with", "recorded_settings", "window_records",
            "recorded_numbers", "recorded_gain", "held_geometry", "loop_recording", "analyse_recorded_window",
@@ -202,6 +202,7 @@ def loop_recording(run: RunRecords, record: dict[str, Any]) -> WindowRecording:
         trace=phase.trace,
         peak_effort=[float(p) for p in phase.peak_effort],
         complete=bool(record.get("complete", True)),
+        **stimulus_fields(phase.clip),  # a coded window is analysed by the coded filter, as the loop did
     )
 
 

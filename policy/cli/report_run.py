@@ -18,10 +18,15 @@ from palpate.errors import UserError
 from palpate.policy.loop.recording import WindowRecording, read_window
 from palpate.policy.loop.records import RunRecords
 
-__all__ = ["Phase", "WindowRow", "RunReport", "gather_run", "effort_unit_of", "fmt"]
+__all__ = ["Phase", "WindowRow", "RunReport", "gather_run", "effort_unit_of", "fmt", "spectroscopy_record",
+           "FrequencyTruth", "frequency_truth", "frequency_rows"]
 
-#: the events whose ``file`` is a recorded phase, in the order a probe writes them
-PHASE_EVENTS = ("approach", "reference", "window", "grip_check")
+#: the events whose ``file`` is a recorded phase, in the order a probe writes them (``spectroscopy_step``: one
+#: period of the spectroscopy phase; ``spectroscopy``: its moves to the preload and back)
+PHASE_EVENTS = ("approach", "reference", "window", "spectroscopy_step", "spectroscopy", "grip_check")
+
+#: points of a truth curve across the measured frequencies (log spaced)
+TRUTH_POINTS = 120
 
 
 @dataclass
@@ -230,6 +235,14 @@ def _summary(report: RunReport) -> list[tuple[str, str]]:
     rows.append(("stiffness", f"{fmt(fit.get('stiffness'))} {fit.get('unit')} (r² {fmt(fit.get('r2'), 3)}, "
                               f"{fit.get('samples')} samples over {fmt(fit.get('compression_range_mm'), 3)} mm)"
                  if fit else "not measured"))
+    spectro = spectroscopy_record(run)
+    if spectro is not None:
+        points = spectro.get("points") or []
+        band = (f"{fmt(min(p['frequency_hz'] for p in points), 3)}-{fmt(max(p['frequency_hz'] for p in points), 3)} Hz"
+                if points else "no frequency measured")
+        rows.append(("loss tangent (spectroscopy)",
+                     f"{fmt(spectro.get('loss_tangent'), 3)} (median of {len(points)} frequencies, {band})"
+                     + ("" if spectro.get("complete", True) else "; the phase was cut short")))
     rows.append(("contact opening", f"{fmt(report.contact_mm)} mm" if report.contact_mm is not None else "not found"))
     rows.append(("windows", str(len(run.of("window")))))
     rows.append(("units", f"openings in mm (larger is more open), effort in {report.effort_unit}, time in s on "
@@ -280,3 +293,121 @@ def gather_run(run: RunRecords) -> RunReport:
     report.thresholds = {k: _num(ramp.get(k)) for k in ("energy_threshold", "snr_threshold", "null_ratio")}
     report.summary = _summary(report)
     return report
+
+
+# ------------------------------------------------------------------------------------------ spectroscopy
+def spectroscopy_record(run: RunRecords) -> dict[str, Any] | None:
+    """The run's ``spectroscopy`` event (its frequency response), None when the phase did not run."""
+    records = run.of("spectroscopy")
+    return records[-1] if records else None
+
+
+@dataclass(frozen=True)
+class FrequencyTruth:
+    """The simulated object's complex stiffness (the mock world's truth) across the measured frequencies.
+
+    Attributes
+    ----------
+    object_name : str
+        The catalogue object the simulated camera filmed and the mock squeezed.
+    frequency_hz : ndarray, shape (m,)
+        Hz, log spaced over the measured band.
+    stiffness : ndarray of complex, shape (m,)
+        ``ObjectSpec.complex_stiffness`` at the measured mean compression, N/mm.
+    through_fingers : ndarray of complex, shape (m,), or None
+        The same in series with the mock gripper's finger compliance (what the
+        gripper's own position sensor sees), N/mm; None with rigid fingers.
+    finger_stiffness_n_per_mm : float or None
+    compression_mm : float
+        Mean compression the truth is taken at, mm.
+    """
+
+    object_name: str
+    frequency_hz: Any
+    stiffness: Any
+    through_fingers: Any
+    finger_stiffness_n_per_mm: float | None
+    compression_mm: float
+
+    def at(self, frequency_hz: float, *, through_fingers: bool = False) -> complex:
+        """The truth at one frequency (N/mm), the fingers' compliance included or not."""
+        from palpate.mocks.catalogue import get_object
+
+        k = get_object(self.object_name).complex_stiffness(frequency_hz, self.compression_mm)
+        if through_fingers and self.finger_stiffness_n_per_mm is not None:
+            k = 1.0 / (1.0 / k + 1.0 / self.finger_stiffness_n_per_mm)
+        return complex(k)
+
+
+def _simulated_object(run: RunRecords) -> str | None:
+    """The catalogue object of a simulated run (synthetic camera, no fill level); None otherwise."""
+    camera = ((run.start or {}).get("config") or {}).get("camera") or {}
+    section = camera.get(camera.get("source", ""), {})
+    if camera.get("source") != "synthetic" or not isinstance(section, dict) or not section.get("object"):
+        return None
+    if section.get("fill") is not None:  # the truth is the empty object's (ObjectSpec.complex_stiffness)
+        return None
+    return str(section["object"])
+
+
+def frequency_truth(run: RunRecords, record: dict[str, Any] | None = None) -> FrequencyTruth | None:
+    """The simulated object's truth for the run's frequency response; None for a real object (or no response).
+
+    The object is the one the start record's ``camera.synthetic`` names (the
+    mock world is made from it); its complex stiffness is taken at the
+    steps' mean measured compression (the tangent of a nonlinear spring),
+    and, when the rig's gripper is the mock with compliant fingers
+    (``actuator.mock.jaw_stiffness_n_per_mm``), also in series with them.
+    """
+    import numpy as np
+
+    record = spectroscopy_record(run) if record is None else record
+    name = _simulated_object(run)
+    points = (record or {}).get("points") or []
+    if name is None or not points:
+        return None
+    from palpate.errors import UserError
+    from palpate.mocks.catalogue import get_object
+
+    try:
+        spec = get_object(name)
+    except UserError:
+        return None
+    frequencies = [float(p["frequency_hz"]) for p in points if _num(p.get("frequency_hz"))]
+    compressions = [_num(s.get("mean_compression_mm")) for s in record.get("steps") or []]
+    compressions = [c for c in compressions if c is not None and c > 0]
+    x0 = float(np.mean(compressions)) if compressions else 1.0
+    grid = np.geomspace(min(frequencies) / 1.5, max(frequencies) * 1.5, TRUTH_POINTS)
+    stiffness = np.array([spec.complex_stiffness(float(f), x0) for f in grid])
+    actuator = ((run.start or {}).get("config") or {}).get("actuator") or {}
+    fingers = _num((actuator.get("mock") or {}).get("jaw_stiffness_n_per_mm")) \
+        if actuator.get("driver") == "mock" else None
+    through = None if fingers is None else 1.0 / (1.0 / stiffness + 1.0 / fingers)
+    return FrequencyTruth(name, grid, stiffness, through, fingers, x0)
+
+
+def frequency_rows(record: dict[str, Any], truth: FrequencyTruth | None = None) -> tuple[list[str], list[list[str]]]:
+    """The frequency response as a table: header and one row per point (``palpate report`` and ``analyze``).
+
+    With a truth, the storage and loss tangent the mock world had at each
+    frequency (through the fingers when they are compliant) stand beside the measured ones.
+    """
+    unit = record.get("effort_unit") or "effort unit"
+    header = ["f (Hz)", f"|K| ({unit}/mm)", "phase (deg)", f"storage ({unit}/mm)", f"loss ({unit}/mm)",
+              "loss tangent", f"damping ({unit} s/mm)", "|strain| per mm (1/mm)", "strain lag (deg)"]
+    if truth is not None:
+        header += [f"true storage ({unit}/mm)", "true loss tangent"]
+    rows = []
+    for p in record.get("points") or []:
+        phase = _num(p.get("stiffness_phase_rad"))
+        lag = _num(p.get("strain_lag_rad"))
+        row = [fmt(p.get("frequency_hz"), 3), fmt(p.get("stiffness_magnitude")), fmt(None if phase is None
+                                                                                        else math.degrees(phase), 3),
+               fmt(p.get("storage")), fmt(p.get("loss")),
+               f"{fmt(p.get('loss_tangent'), 3)} ± {fmt(p.get('loss_tangent_std'), 2)}", fmt(p.get("damping")),
+               fmt(p.get("strain_ratio_magnitude")), fmt(None if lag is None else math.degrees(lag), 3)]
+        if truth is not None:
+            k = truth.at(float(p["frequency_hz"]), through_fingers=truth.finger_stiffness_n_per_mm is not None)
+            row += [fmt(k.real), fmt(k.imag / k.real if k.real else None, 3)]
+        rows.append(row)
+    return header, rows

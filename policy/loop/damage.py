@@ -11,7 +11,10 @@ AND by more than the effort noise (``damage.effort_tolerance``)::
   peak, fraction ``damage.peak_effort_drop``;
 * permanent set: the effort at rest fell from the rest effort at contact,
   fraction ``damage.rest_effort_drop``, or the rest opening drifted more
-  than ``damage.rest_opening_drift_mm`` from contact.
+  than ``damage.rest_opening_drift_mm`` from contact.  A fall is confirmed
+  after holding still for ``damage.recovery_hold_s``
+  (:func:`confirmed_rest_problem`): a viscoelastic object's relaxation
+  recovers within a few relaxation times, a set does not.
 
 A non-finite value (a device without effort sensing, no peak yet) never
 counts as a fall.  Finding damage raises or reports
@@ -22,10 +25,12 @@ from __future__ import annotations
 
 import math
 
-from palpate.policy.loop.contact import Contact
+from palpate.actuators.base import Clock
+from palpate.actuators.limits import GuardedActuator
+from palpate.policy.loop.contact import Contact, settle, settled
 from palpate.policy.loop.rig import DamageSettings
 
-__all__ = ["effort_fell", "crushed", "rest_effort_fell", "check_rest"]
+__all__ = ["effort_fell", "crushed", "rest_effort_fell", "check_rest", "confirmed_rest_problem"]
 
 
 def effort_fell(before: float, after: float, fraction: float, tolerance: float) -> bool:
@@ -65,3 +70,20 @@ def check_rest(
         if abs(drift) > damage.rest_opening_drift_mm:
             return f"rest opening drifted by {drift:+.3f} mm from contact: permanent set"
     return None
+
+
+def confirmed_rest_problem(
+    actuator: GuardedActuator, clock: Clock, contact: Contact, opening_mm: float, effort: float,
+    damage: DamageSettings,
+) -> str | None:
+    """:func:`check_rest` of a rest reading, read again after ``damage.recovery_hold_s`` at rest when it fails.
+
+    The jaws are resting at contact; a second failure (the mean of the
+    hold's second half) is the problem returned, a recovery returns None.
+    """
+    problem = check_rest(contact, opening_mm, effort, damage)
+    if problem is None or damage.recovery_hold_s <= 0:
+        return problem
+    opening_mm, effort = settled(settle(actuator, clock, damage.recovery_hold_s))
+    again = check_rest(contact, opening_mm, effort, damage)
+    return None if again is None else f"{again} (still after a {damage.recovery_hold_s:g} s hold)"

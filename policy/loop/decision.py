@@ -26,10 +26,22 @@ Rules (used when no trained model is configured; thresholds in
   deformation for vision, the pad's load against closing for touch.
 * Closings are measured at the gripper's own position sensor, past the
   contact opening; with compliant fingers the object sees less.
+* Damped, fluid-like: when the probe ran its spectroscopy phase
+  (``Findings.loss_tangent``, the median loss tangent over its
+  frequencies) and the loss tangent is above
+  :data:`DAMPED_LOSS_TANGENT`, a soft object's reason says so: its effort
+  depends on the squeeze rate, so close slowly and expect the holding
+  effort to relax below the probed one.  Category, closing and
+  graspability are the same rules as without it; without spectroscopy
+  (loss tangent None) nothing changes.
 
 With a trained model (``model:`` in the rig config, see
 :mod:`palpate.perception.classification`) the class and its probability
-come from the model and the closing/effort rules stay the same.
+come from the model and the closing/effort rules stay the same.  The loss
+tangent is one more feature (``loss_tangent``) when the probe measured it:
+a model trained with it uses it, a model trained without it ignores it, and
+a model that needs it on a run without spectroscopy leaves the decision to
+the rules (a missing feature).
 
 The findings are assembled in one place (:func:`assemble_findings`) from
 a :class:`ForceCurve` (closing-effort pairs, each caller's own) and the
@@ -50,7 +62,7 @@ from palpate.policy.loop.rig import DecisionSettings
 from palpate.policy.loop.status import Status
 
 __all__ = ["Findings", "ForceCurve", "VisionFindings", "assemble_findings", "GraspDecision", "decide",
-           "CATEGORY_OF_STATUS", "SENSES"]
+           "CATEGORY_OF_STATUS", "SENSES", "DAMPED_LOSS_TANGENT", "LOSS_TANGENT_FEATURE"]
 
 _log = logging.getLogger(__name__)
 
@@ -58,6 +70,15 @@ CATEGORY_OF_STATUS = {Status.ENOUGH: "soft", Status.RIGID: "rigid", Status.FRAGI
 
 #: the senses findings can come from
 SENSES = ("vision", "touch")
+
+#: median loss tangent (loss / storage stiffness) above which a soft object is damped, fluid-like: its
+#: effort leads the compression by more than atan(0.3) = 17 degrees, its loss part is over 30 % of its
+#: storage part.  Rubbers and springy foams stay below about 0.2 over 0.5-5 Hz; pastes, doughs and soft gels
+#: lie above; 1 would be the gel point, where the loss equals the storage
+DAMPED_LOSS_TANGENT = 0.3
+
+#: the feature name a trained model finds the loss tangent under (present only when it was measured)
+LOSS_TANGENT_FEATURE = "loss_tangent"
 
 
 @dataclass(frozen=True)
@@ -99,6 +120,9 @@ class Findings:
         Which sense produced the status: ``vision`` (the camera's flow, the
         probing loop) or ``touch`` (a tactile pad's loads); the reason is
         worded after it.
+    loss_tangent : float or None
+        Median loss tangent over the spectroscopy phase's frequencies (None:
+        no spectroscopy).
     """
 
     status: Status
@@ -116,6 +140,7 @@ class Findings:
     probed_amplitude_mm: float = math.nan
     features: Mapping[str, Any] = field(default_factory=dict)
     sense: Literal["vision", "touch"] = "vision"
+    loss_tangent: float | None = None
 
     def __post_init__(self) -> None:
         if self.sense not in SENSES:
@@ -186,11 +211,19 @@ def assemble_findings(
     vision: VisionFindings | None,
     snr_threshold: float,
     sense: Literal["vision", "touch"] = "vision",
+    loss_tangent: float | None = None,
 ) -> Findings:
-    """The one way findings are put together, from a force curve and (optionally) what the windows saw."""
+    """The one way findings are put together, from a force curve and (optionally) what the windows saw.
+
+    ``loss_tangent`` (the spectroscopy phase's median, None without one) is
+    also added to the model's features as :data:`LOSS_TANGENT_FEATURE`.
+    """
     from palpate.perception.features import flatten_summary
 
     seen = vision if vision is not None else VisionFindings()
+    features = flatten_summary(seen.summary) if seen.summary is not None else {}
+    if loss_tangent is not None:
+        features = {**features, LOSS_TANGENT_FEATURE: float(loss_tangent)}
     return Findings(
         status=status,
         reason=reason,
@@ -205,8 +238,9 @@ def assemble_findings(
         snr=seen.snr,
         snr_threshold=snr_threshold,
         probed_amplitude_mm=seen.probed_amplitude_mm,
-        features=flatten_summary(seen.summary) if seen.summary is not None else {},
+        features=features,
         sense=sense,
+        loss_tangent=None if loss_tangent is None else float(loss_tangent),
     )
 
 
@@ -216,7 +250,8 @@ class GraspDecision:
 
     ``senses`` and ``force_from`` are set by the cooperative schemas (which
     senses probed, where the closing-effort pairs came from) and appear in
-    the JSON form only when set.
+    the JSON form only when set; so do ``loss_tangent`` (the spectroscopy
+    phase's median) and ``damped`` (it is above :data:`DAMPED_LOSS_TANGENT`).
     """
 
     graspable: bool
@@ -230,6 +265,8 @@ class GraspDecision:
     source: str
     senses: tuple[str, ...] | None = None
     force_from: str | None = None
+    loss_tangent: float | None = None
+    damped: bool | None = None
 
     def to_plain(self) -> dict[str, Any]:
         """The JSON form for output and run records (``object_class`` as ``class``, confidence rounded)."""
@@ -248,6 +285,9 @@ class GraspDecision:
             out["senses"] = list(self.senses)
         if self.force_from is not None:
             out["force_from"] = self.force_from
+        if self.loss_tangent is not None:
+            out["loss_tangent"] = self.loss_tangent
+            out["damped"] = self.damped
         return out
 
 
@@ -321,6 +361,13 @@ def _what_was_sensed(findings: Findings, category: str) -> str:
     return f"soft: deformation measured (nu {nu:.2f})" if math.isfinite(nu) else "soft: deformation seen (nu not measured)"
 
 
+def _damped(loss_tangent: float | None) -> bool | None:
+    """Whether a measured loss tangent says damped, fluid-like (None: not measured)."""
+    if loss_tangent is None or not math.isfinite(loss_tangent):
+        return None
+    return bool(loss_tangent > DAMPED_LOSS_TANGENT)
+
+
 def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None) -> GraspDecision:
     """Turn the probe's findings into a grasp decision.
 
@@ -385,6 +432,11 @@ def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None)
                 f"; {cap:.2f} mm past contact (the most allowed or proved harmless) gives only "
                 f"{effort:.2f} {unit} of the {lift:g} {unit} needed to lift"
             )
+    damped = _damped(findings.loss_tangent)
+    if damped and category == "soft":
+        reason += (f"; damped, fluid-like: median loss tangent {findings.loss_tangent:.2f} (above "
+                   f"{DAMPED_LOSS_TANGENT:g}): its effort depends on the squeeze rate, so close slowly and expect "
+                   "the holding effort to relax below the probed one")
     object_class, confidence, source = None, _confidence(findings, category), "rules"
     if model is not None:
         classified = _classify(model, findings.features)
@@ -402,4 +454,6 @@ def decide(findings: Findings, settings: DecisionSettings, *, model: Any = None)
         confidence=confidence,
         reason=reason,
         source=source,
+        loss_tangent=findings.loss_tangent,
+        damped=damped,
     )

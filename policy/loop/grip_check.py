@@ -26,7 +26,7 @@ from palpate.actuators.limits import GuardedActuator
 from palpate.actuators.trace import Trace
 from palpate.errors import OperatorStopError
 from palpate.policy.loop.contact import Contact, move_to, settle, settled
-from palpate.policy.loop.damage import check_rest, crushed
+from palpate.policy.loop.damage import confirmed_rest_problem, crushed
 from palpate.policy.loop.errors import DamageKind
 from palpate.policy.loop.rig import DamageSettings, GripCheckSettings
 
@@ -177,7 +177,7 @@ def grip_check(
         move_to(actuator, clock, contact.opening_mm, settings.speed_mm_s, rate_hz, trace=out.trace)
         rest_opening, rest_effort = settled(settle(actuator, clock, settings.rest_s))
         out.rest_effort.append(rest_effort)
-        problem = check_rest(contact, rest_opening, rest_effort, damage)
+        problem = confirmed_rest_problem(actuator, clock, contact, rest_opening, rest_effort, damage)
         if problem is not None:
             out.ended_by, out.damage_kind = "damage", "permanent_set"
             out.damage_reason = f"{problem} after pressing {closing:.2f} mm past contact"

@@ -6,7 +6,8 @@
                                    ─► window k: squeeze at A_k, film, analyse at G = 1, 4, 16 ...
                                    │  ramp: enough? raise G (free) ... raise A (new window)
                                    │  damage between or during cycles? stop at once: fragile
-                                   │  enough and converged (or out of windows)? ─► grip check
+                                   │  enough and converged (or out of windows)? ─► spectroscopy (optional)
+                                   │                                              ─► grip check
                                    └► rigid / saturated: stop
     finally: open to contact or wider, torque off, close the camera, stop record
 
@@ -51,10 +52,11 @@ from palpate.actuators.trace import Trace
 from palpate.errors import OperatorStopError
 from palpate.jsonable import to_plain
 from palpate.perception.decomposition import COMPONENTS
+from palpate.perception.frequency_response import FrequencyResponse
 from palpate.perception.pipeline import DetectionCache
 from palpate.policy.loop.contact import Contact, find_contact
 from palpate.policy.loop.convergence import StatisticsTracker
-from palpate.policy.loop.damage import check_rest
+from palpate.policy.loop.damage import confirmed_rest_problem, effort_fell
 from palpate.policy.loop.decision import (
     Findings,
     ForceCurve,
@@ -69,6 +71,7 @@ from palpate.policy.loop.limits_report import LimitsReport, limits_report
 from palpate.policy.loop.ramp import Ramp
 from palpate.policy.loop.records import RunWriter
 from palpate.policy.loop.rig import DecisionSettings, Rig, RigConfig, release_safely
+from palpate.policy.loop.spectroscopy import SpectroscopyPhase, SpectroscopyStep, median_loss_tangent
 from palpate.policy.loop.shutdown import (
     AttachedRun,
     FencedActuator,
@@ -153,6 +156,8 @@ class ProbeResult:
 
     ``dry_run`` (a dry run only) holds the verdict that decides the exit code:
     8 when it failed, 0 when the probe concluded or found no contact, else the status's.
+    ``frequency_response`` is the spectroscopy phase's (None when it is disabled
+    or did not finish); its JSON form is :meth:`FrequencyResponse.as_table`.
     """
 
     status: Status = Status.DEVICE_FAULT
@@ -169,6 +174,7 @@ class ProbeResult:
     run_dir: str | None = None
     device: dict[str, Any] | None = None
     dry_run: DryRunCheck | None = None
+    frequency_response: FrequencyResponse | None = None
 
     @property
     def exit_code(self) -> int:
@@ -185,6 +191,8 @@ class ProbeResult:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         if self.dry_run is None:
             del out["dry_run"]
+        response = self.frequency_response
+        out["frequency_response"] = None if response is None else response.as_table()
         out["exit_code"] = self.exit_code
         out["windows_used"] = len(self.windows)
         return out
@@ -336,6 +344,21 @@ class WindowLoop:
             raise
         return self.recording
 
+    def _rest_after_stillness(self, contact: Contact) -> Contact:
+        """The contact whose rest effort is the still reference window's (what later rests are compared with).
+
+        An object that relaxes (viscoelastic) holds less effort after a
+        whole window at rest than when the jaws first stopped on it; that
+        fall is recorded (``relaxation``) and is not damage.
+        """
+        held = self.reference.rest_effort
+        if not effort_fell(contact.rest_effort, held, 0.0, self.cfg.probe.damage.effort_tolerance):
+            return contact  # no fall beyond the effort noise (or no effort sensing)
+        self._event("relaxation", contact_rest_effort=contact.rest_effort, still_rest_effort=held,
+                    seconds=self.reference.frame_t[-1] - self.reference.frame_t[0] if self.reference.frame_t else None)
+        self.contact = dataclasses.replace(contact, rest_effort=held)
+        return self.contact
+
     def _null_energy(self, gain: float) -> float:
         """E of the still reference window at ``gain`` (analysed once per gain)."""
         if gain not in self.null_energy:
@@ -363,11 +386,13 @@ class WindowLoop:
         ramp = Ramp(cfg.probe.ramp, amplitude_max_mm=ceiling)
         self.reference = self._record(-1, 0.0)
         self._recorded(self.reference)
+        contact = self._rest_after_stillness(contact)
         for index in range(cfg.probe.max_windows):
             if self.stop_requested():
                 raise OperatorStopError(f"operator stop before window {index}")
             rec = self._record(index, ramp.amplitude_mm)
-            problem = check_rest(contact, rec.rest_opening_mm, rec.rest_effort, cfg.probe.damage)
+            problem = confirmed_rest_problem(self.actuator, self.clock, contact, rec.rest_opening_mm, rec.rest_effort,
+                                             cfg.probe.damage)
             if problem is not None:
                 self._recorded(rec, damage=problem)
                 raise DamageError("permanent_set", f"{problem} after window {index}")
@@ -487,6 +512,8 @@ class _Probe:
         self.traces: list[Trace] = []  # every phase's trace, for the limits report
         self.loop: WindowLoop | None = None
         self.grip: GripCheckResult | None = None
+        self.spectroscopy: SpectroscopyPhase | None = None
+        self.spectroscopy_saved = False  # its moves and ``spectroscopy`` event are recorded
         self.started = False
         self.forced_reason: str | None = None  # set when the shutdown guard released the rig
         self._records = threading.RLock()
@@ -579,9 +606,76 @@ class _Probe:
         res.windows = self.loop.windows
         outcome = self.loop.run()
         status, res.reason = outcome.status, outcome.reason
+        rested = self.loop.contact  # its rest effort the still window's (an object that relaxes holds less)
+        if status is Status.ENOUGH and cfg.probe.spectroscopy.enabled:
+            self._spectroscopy(rested)  # before the grip check: see palpate.policy.loop.spectroscopy
         if status in (Status.ENOUGH, Status.RIGID) and cfg.probe.grip_check.enabled:
-            status = self._grip_check(contact) or status
+            status = self._grip_check(rested) or status
         res.status = status
+
+    def _spectroscopy(self, contact: Contact) -> None:
+        """The spectroscopy phase at the accepted windows' amplitude; its ``spectroscopy`` event holds the response."""
+        cfg, fps = self.cfg, float(self.rig.camera.fps)
+        limits = self.rig.actuator.limits
+        settings = cfg.probe.spectroscopy
+        self.spectroscopy = phase = SpectroscopyPhase(
+            self.motion, self.rig.camera, self.rig.clock, contact, settings, cfg.probe.damage,
+            window_amplitude_mm=self.loop.probed_amplitude_mm,
+            ceiling_mm=lambda period_s: amplitude_ceiling(limits, contact.opening_mm, period_s, fps),
+            stop_requested=lambda: self.stop.requested, on_step=self._save_spectroscopy_step,
+            axis_xy=None if self.loop.geometry is None else self.loop.geometry["axis_xy"],
+        )
+        response = phase.run()
+        self.result.frequency_response = response
+        self._save_spectroscopy(response)
+
+    def _save_spectroscopy(self, response: FrequencyResponse | None, **payload: Any) -> None:
+        """The phase's moves (``spectroscopy_moves.*``) and its ``spectroscopy`` event.
+
+        ``response`` None: the phase was cut short; the record then holds the
+        points of the steps that finished, with ``complete`` false.
+        """
+        phase, settings = self.spectroscopy, self.cfg.probe.spectroscopy
+        self.traces.append(phase.moves)
+        name = files = None
+        if self.writer is not None:
+            files = self.writer.save_recording("spectroscopy_moves", trace=phase.moves,
+                                               effort_unit=self.rig.actuator.effort_unit,
+                                               meta=ClipMeta(source="probe", extra={"phase": "spectroscopy moves"}))
+            name = files["meta"]
+        complete = response is not None
+        response = phase.response() if response is None else response  # cut short: the steps finished
+        self._event("spectroscopy", file=name, files=files, complete=complete, points=response.as_table(),
+                    loss_tangent=median_loss_tangent(response), effort_unit=self.rig.actuator.effort_unit,
+                    window_amplitude_mm=phase.window_amplitude_mm, preload_mm=phase.preload_mm,
+                    amplitude_fraction=settings.amplitude_fraction, preload_fraction=settings.preload_fraction,
+                    cycles=settings.cycles, periods_s=list(settings.periods_s),
+                    steps=[{"index": s.index, "period_s": s.period_s, "amplitude_mm": s.amplitude_mm,
+                            "mean_compression_mm": s.mean_compression_mm, "measured": s.point is not None,
+                            "contact_lost": s.contact_lost, "problem": s.problem} for s in phase.steps],
+                    **payload)
+        self.spectroscopy_saved = True
+
+    def _save_spectroscopy_step(self, step: SpectroscopyStep, **payload: Any) -> None:
+        """A step's files (as a window's: ``spectroscopy_NN.*``) and its ``spectroscopy_step`` event."""
+        rec = step.recording
+        name = files = None
+        if rec is not None:
+            self.traces.append(rec.trace)
+            if self.writer is not None:
+                scene = self.cfg.camera.settings
+                labels = ClipLabels(object=getattr(scene, "object", None), fill_index=getattr(scene, "fill", None))
+                # the commanded period in whole frames: the step's frames hold exactly its cycles
+                period = [{"analysis": {"period_frames": (len(rec.frames) - 1) / rec.cycles}}] if rec.complete \
+                    else None
+                meta = window_clip_meta(rec, period, extra={"phase": "spectroscopy", "step": step.index},
+                                        labels=labels)
+                files = self.writer.save_recording(f"spectroscopy_{step.index:02d}", trace=rec.trace,
+                                                   effort_unit=self.rig.actuator.effort_unit, meta=meta,
+                                                   frames=rec.frames, frame_t=rec.frame_t,
+                                                   frame_index=rec.frame_index, fps=meta.fps or self.rig.camera.fps)
+                name = files["meta"]
+        self._event("spectroscopy_step", file=name, files=files, **step.to_plain(), **payload)
 
     def _grip_check(self, contact: Contact) -> Status | None:
         cfg = self.cfg
@@ -660,7 +754,7 @@ class _Probe:
 
         Safe: the largest closing any of them left without damage; damage: the
         grip check's damaging press, else the deepest squeeze of the window
-        cut short by damage.
+        (or spectroscopy step) cut short by damage.
         """
         loop, contact = self.loop, self.contact
         harmless = [] if loop is None else loop.harmless
@@ -675,6 +769,9 @@ class _Probe:
         elif self.result.status is Status.FRAGILE and loop is not None and loop.pending is not None \
                 and contact is not None:
             damage_at = loop.pending.deepest_mm(contact.opening_mm)
+        elif self.result.status is Status.FRAGILE and contact is not None and self.spectroscopy is not None \
+                and self.spectroscopy.pending is not None and self.spectroscopy.pending.recording is not None:
+            damage_at = self.spectroscopy.pending.recording.deepest_mm(contact.opening_mm)
         return ForceCurve(closing, effort, self.rig.actuator.effort_unit, "windows and grip check",
                           safe_closing_mm=safe, damage_closing_mm=damage_at)
 
@@ -684,6 +781,7 @@ class _Probe:
             res.status, res.reason, contact_mm=None if self.contact is None else self.contact.opening_mm,
             curve=self.force_curve(), vision=None if self.loop is None else self.loop.vision_findings(),
             snr_threshold=self.cfg.probe.ramp.snr_threshold,
+            loss_tangent=median_loss_tangent(res.frequency_response),
         )
 
 
@@ -756,6 +854,11 @@ def _finish(probe: _Probe, *, dry_run: bool = False) -> None:
         probe.collect()
         if probe.loop is not None and probe.loop.pending is not None:
             probe._save_window(probe.loop.pending, cut_short=res.reason)
+        phase = probe.spectroscopy
+        if phase is not None and not probe.spectroscopy_saved:  # cut short: what it did so far
+            if phase.pending is not None:
+                probe._save_spectroscopy_step(phase.pending, cut_short=res.reason)
+            probe._save_spectroscopy(None, cut_short=res.reason)
         res.limits = limits_report(rig.actuator, res.contact_mm, probe.traces)
         res.decision = decide(probe.findings(), cfg.decision, model=probe.model)
     except Exception as exc:  # noqa: BLE001 - the stop record must still be written

@@ -12,6 +12,8 @@ Layout of a run folder::
         window_000.trace.csv   actuator trace (named columns with units)
         window_000.yaml      the window's clip metadata (period, fps, gain, stimulus, files)
         ...
+        spectroscopy_00.*    one period of the optional spectroscopy phase, files as a window's ...
+        spectroscopy_moves.trace.csv, .yaml   ... and its moves to the preload and back
         grip_check.trace.csv, grip_check.yaml   the grip check's trace
 
 (:mod:`palpate.policy.loop.recording` writes and reads these; runs written
@@ -23,7 +25,10 @@ the order they happened (the probe writes ``approach`` (the contact
 search's file and how it ended), ``contact``, ``reference`` (the
 still window), ``reference_analysis``, ``ramp`` (one per gain tried),
 ``window`` (its file, stimulus, statistics and ramp decisions),
-``geometry``, ``statistics_restarted``, ``grip_check``), and last ``stop``
+``geometry``, ``statistics_restarted``, with the spectroscopy phase
+``spectroscopy_step`` (one per period: its file, amplitude, point) and
+``spectroscopy`` (the frequency response, ``FrequencyResponse.as_table()``),
+``grip_check``), and last ``stop``
 (status, exit code, reason, result) written on every exit path, once,
 with the exit code the process ends with (the shutdown guard may write it
 from its own thread: writes are serialised).  The files of a phase are written first

@@ -41,6 +41,8 @@ __all__ = [
     "DamageSettings",
     "ConvergenceSettings",
     "GripCheckSettings",
+    "SpectroscopySettings",
+    "MIN_SPECTROSCOPY_PERIOD_FRAMES",
     "ProbeSettings",
     "DecisionSettings",
     "RigConfig",
@@ -179,14 +181,54 @@ class ContactSettings(Validated):
     settle_s: float = field(default=0.2, metadata={"ge": 0, "le": MAX_WAIT_S})
 
 
+#: stimulus families a window may play (:func:`palpate.actuators.stimulus_codes.waveform_from_settings`)
+WINDOW_STIMULI = ("sine", "multisine", "prbs")
+
+
+@dataclass(frozen=True)
+class StimulusSettings(Validated):
+    """The squeeze a window plays: the raised cosine (default) or a code (see :mod:`palpate.policy.loop.coded_window`).
+
+    A code repeats every ``speed_matched_period_s(kind, T)`` s, ``T`` the
+    window's sine period, so its peak speed is the sine's at the same
+    amplitude and the ramp's amplitude ceiling and every limit hold as for
+    the sine; ``window.cycles`` then counts repetitions.
+
+    Attributes
+    ----------
+    kind : str
+        ``sine``, ``multisine`` or ``prbs``.
+    harmonics : tuple of int or None
+        Multisine lines, harmonics of one repetition (None: the family's default, 1, 2, 3, 5, 7).
+    order : int or None
+        m-sequence register length, ``2**order - 1`` chips (None: the family's default, 4).
+    seed : int
+        Multisine phase search / m-sequence shift.
+    """
+
+    kind: str = field(default="sine", metadata={"choices": WINDOW_STIMULI})
+    harmonics: tuple[int, ...] | None = field(default=None, metadata={"ge": 1, "le": 1000})
+    order: int | None = field(default=None, metadata={"ge": 2, "le": 16})
+    seed: int = field(default=0, metadata={"ge": 0})
+
+    def __post_init__(self) -> None:
+        if self.harmonics is not None and self.kind != "multisine":
+            raise ValueError(f"harmonics: a setting of the multisine stimulus, not of {self.kind!r}")
+        if self.harmonics is not None and (not self.harmonics or len(set(self.harmonics)) != len(self.harmonics)):
+            raise ValueError(f"harmonics: give distinct harmonics, got {list(self.harmonics)}")
+        if self.order is not None and self.kind != "prbs":
+            raise ValueError(f"order: a setting of the prbs stimulus, not of {self.kind!r}")
+
+
 @dataclass(frozen=True)
 class WindowSettings(Validated):
-    """One probing window: whole cycles of the squeeze, filmed."""
+    """One probing window: whole cycles of the squeeze (repetitions of a code), filmed."""
 
     cycles: int = field(default=4, metadata={"ge": 3, "le": 100})
     period_frames: float | None = field(default=15.0, metadata={"gt": 2, "le": 1000})  # bounds a window's frames
     period_s: float | None = field(default=None, metadata={"gt": 0, "le": 60})
     settle_s: float = field(default=0.3, metadata={"ge": 0, "le": MAX_WAIT_S})
+    stimulus: StimulusSettings = field(default_factory=StimulusSettings)
 
     def __post_init__(self) -> None:
         if (self.period_frames is None) == (self.period_s is None):
@@ -225,6 +267,9 @@ class DamageSettings(Validated):
     rest_effort_drop: float = field(default=0.5, metadata={"gt": 0, "le": 1})  # fraction of the first rest effort
     peak_effort_drop: float = field(default=0.3, metadata={"gt": 0, "le": 1})  # fraction of the previous cycle's peak
     confirm_readings: int = field(default=3, metadata={"ge": 1})  # a drop while pressing must last this many readings
+    # a rest effort that fell after a window is read again after holding still this long: a relaxing
+    # (viscoelastic) object recovers within a few relaxation times, a permanent set does not
+    recovery_hold_s: float = field(default=1.0, metadata={"ge": 0, "le": MAX_WAIT_S})
 
 
 @dataclass(frozen=True)
@@ -249,6 +294,77 @@ class GripCheckSettings(Validated):
     rest_s: float = field(default=0.3, metadata={"ge": 0, "le": MAX_WAIT_S})
 
 
+#: fewest camera frames (= setpoints, one per frame) a spectroscopy period may span: the lock-in of one
+#: cycle needs its fundamental and second harmonic below the Nyquist rate with room to spare (> 4)
+MIN_SPECTROSCOPY_PERIOD_FRAMES = 5.0
+
+
+@dataclass(frozen=True)
+class SpectroscopySettings(Validated):
+    """The optional spectroscopy phase after "enough": whole-cycle squeezes at a few periods.
+
+    The jaws first close slowly to a preload (``preload_fraction`` of the
+    last accepted window's amplitude past contact) and rest there while the
+    object relaxes; then, at each period in turn, they squeeze ``cycles``
+    raised-cosine cycles of ``amplitude_fraction`` of that amplitude below
+    the preload (clipped, at each period, to what the limits allow at that
+    speed), filmed and traced like a window; the effort against the
+    measured compression at that frequency gives one point of the frequency
+    response (:mod:`palpate.policy.loop.spectroscopy`).  Last they open
+    slowly back to contact, rest, and the rest is checked for a permanent set.
+
+    Attributes
+    ----------
+    enabled : bool
+        Off by default: runs without it are unchanged.
+    periods_s : tuple of float
+        Squeeze periods, s, in the order they are run (default: a decade,
+        0.5 to 5 Hz).  Each must span at least
+        :data:`MIN_SPECTROSCOPY_PERIOD_FRAMES` camera frames (checked with
+        the rig's camera rate).
+    cycles : int
+        Whole cycles at each period; the first is left out of the lock-in
+        (it starts from rest: a transient).
+    amplitude_fraction : float
+        Squeeze amplitude as a fraction of the last accepted window's.
+    preload_fraction : float
+        Depth past contact the squeezes start from, as a fraction of the
+        last accepted window's amplitude.  A damped object recovers more
+        slowly than the jaws open: squeezed from contact it leaves the jaws
+        on every release (the effort falls to zero) and its stiffness reads
+        low; from a preload it stays in contact.  ``preload_fraction +
+        amplitude_fraction`` is at most 1: never deeper than the squeeze
+        the windows proved harmless.
+    move_speed_mm_s : float
+        Speed of the moves to the preload and back to contact, mm/s.
+    settle_s : float
+        Rest at the preload before the first period and after each, and at
+        contact at the end, s (the rest effort is checked for damage).
+    visual : bool
+        Also measure the visible strain per mm of squeeze from the frames
+        filmed at each period (perception's lock-in displacement field).
+    """
+
+    enabled: bool = False
+    periods_s: tuple[float, ...] = field(default=(2.0, 1.0, 0.5, 0.2), metadata={"gt": 0, "le": 60})
+    cycles: int = field(default=3, metadata={"ge": 3, "le": 50})
+    amplitude_fraction: float = field(default=0.25, metadata={"gt": 0, "le": 1})
+    preload_fraction: float = field(default=0.75, metadata={"ge": 0, "lt": 1})
+    move_speed_mm_s: float = field(default=5.0, metadata={"gt": 0, "le": 100})
+    settle_s: float = field(default=0.5, metadata={"ge": 0, "le": MAX_WAIT_S})
+    visual: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.periods_s:
+            raise ValueError("periods_s: give at least one period")
+        if len(set(self.periods_s)) != len(self.periods_s):
+            raise ValueError(f"periods_s: each period once, got {list(self.periods_s)}")
+        if self.preload_fraction + self.amplitude_fraction > 1.0 + 1e-9:
+            raise ValueError(f"preload_fraction + amplitude_fraction must be at most 1 (never deeper than the "
+                             f"accepted window's squeeze), got {self.preload_fraction:g} + "
+                             f"{self.amplitude_fraction:g}")
+
+
 @dataclass(frozen=True)
 class ProbeSettings(Validated):
     """Everything the probing loop needs besides the hardware."""
@@ -261,6 +377,7 @@ class ProbeSettings(Validated):
     grip_check: GripCheckSettings = field(default_factory=GripCheckSettings)
     max_windows: int = field(default=6, metadata={"ge": 1, "le": 100})
     release_clearance_mm: float = field(default=10.0, metadata={"ge": 0})  # opening past contact when done
+    spectroscopy: SpectroscopySettings = field(default_factory=SpectroscopySettings)
 
 
 @dataclass(frozen=True)
@@ -289,6 +406,7 @@ class RigConfig(Validated):
 
     def __post_init__(self) -> None:
         _check_effort_cap(self.actuator, self.limits)
+        _check_spectroscopy(self.probe.spectroscopy, self.camera.fps)
         if self.limits.max_opening_mm is None and self.probe.contact.start_opening_mm is None:
             raise ValueError("probe.contact.start_opening_mm is needed when limits.max_opening_mm is null "
                              "(the contact search starts from one of them)")
@@ -300,6 +418,18 @@ class RigConfig(Validated):
                 able = [n for n in drivers.names(kind) if drivers.get(kind, n).time_base != "real"]
                 raise ValueError(f"clock: {self.clock} needs {key} {' or '.join(able) or '(none)'} "
                                  f"({key} {name} runs in real time)")
+
+
+def _check_spectroscopy(settings: SpectroscopySettings, fps: float) -> None:
+    """An enabled spectroscopy phase's periods must each span enough camera frames (one setpoint a frame)."""
+    if not settings.enabled:
+        return
+    short = [p for p in settings.periods_s if p * fps < MIN_SPECTROSCOPY_PERIOD_FRAMES]
+    if short:
+        raise FieldError("probe.spectroscopy.periods_s",
+                         f"{', '.join(f'{p:g} s' for p in short)} at the camera's {fps:g} fps "
+                         f"span{'s' if len(short) == 1 else ''} fewer than {MIN_SPECTROSCOPY_PERIOD_FRAMES:g} "
+                         f"frames (shortest allowed {MIN_SPECTROSCOPY_PERIOD_FRAMES / fps:.3g} s)")
 
 
 def _check_effort_cap(actuator: ActuatorSection, limits: SafetyLimits) -> None:

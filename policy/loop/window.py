@@ -6,22 +6,30 @@ Recording (:class:`WindowRecorder`): the
 number of cycles at the camera's frame rate, and one frame is grabbed per
 tick with its timestamp.  Every command and reading is kept as it happens,
 so a window cut short by a fault still has its trace.  At each cycle
-boundary the recorder checks for damage:
-
-* permanent set: the effort at the rest point (d = 0) fell below the rest
-  effort found at contact by more than ``damage.rest_effort_drop`` of it;
-* crush: the peak effort of a cycle fell by more than
-  ``damage.peak_effort_drop`` from the previous cycle's peak;
-
-either raises :class:`~palpate.policy.loop.errors.DamageError` at once (the rule
-is :mod:`palpate.policy.loop.damage`).  After the last cycle the
-jaws rest at contact for ``window.settle_s`` and the rest opening and
-effort are measured (:func:`~palpate.policy.loop.damage.check_rest` compares them with contact).
+boundary the recorder checks for a crush: the peak effort of a cycle fell by
+more than ``damage.peak_effort_drop`` from the previous cycle's peak, which
+raises :class:`~palpate.policy.loop.errors.DamageError` at once (the rule is
+:mod:`palpate.policy.loop.damage`).  After the last cycle the jaws rest at
+contact for ``window.settle_s`` and the rest opening and effort are
+measured; the loop compares them with the still reference window's
+(:func:`~palpate.policy.loop.damage.confirmed_rest_problem`, which reads a
+fall again after a recovery hold).  A permanent set is not looked for at
+the cycles' rest points: there a viscoelastic object's relaxed part still
+pulls, its effort falling cycle after cycle with nothing damaged, and only
+time (a relaxation recovers, a set does not) tells the two apart.
 
 Analysis (:func:`analyze_window`): the achieved stimulus is estimated from
 the measured openings (never from the commands), and its period in frames
 (achieved period in s times the measured frame rate) is the period the
 matched filter and the harmonic statistics use.
+
+A coded stimulus (``window.stimulus.kind`` ``multisine`` or ``prbs``,
+:mod:`palpate.policy.loop.coded_window`) replaces the raised cosine: it
+repeats at the speed-matched repetition of the sine's period (so every
+limit and the ramp's ceiling hold), ``cycles`` counts repetitions, the
+cycle-boundary checks fall at the repetitions' ends (where the code is
+back at contact with zero speed), and the window is analysed by the coded
+matched filter against the achieved depth.
 """
 
 from __future__ import annotations
@@ -36,17 +44,20 @@ import numpy as np
 from palpate.actuators.base import ActuatorState, Clock
 from palpate.actuators.limits import GuardedActuator
 from palpate.actuators.stimulus import SqueezeWaveform, StimulusEstimate, StimulusStreamer, estimate_stimulus
+from palpate.actuators.stimulus_codes import waveform_from_settings
 from palpate.actuators.trace import Trace
-from palpate.errors import OperatorStopError
+from palpate.errors import OperatorStopError, UserError
 from palpate.perception.pipeline import AnalysisResult, AnalysisSettings, DetectionCache, analyze_video
 from palpate.policy.loop.contact import Contact, settle, settled
-from palpate.policy.loop.damage import check_rest, crushed
+from palpate.policy.loop.damage import crushed
 from palpate.policy.loop.errors import DamageError
 from palpate.policy.loop.ramp import Observation
+from palpate.policy.loop.recording import WindowRecording as StoredPhase
 from palpate.policy.loop.recording import grey_float
-from palpate.policy.loop.rig import DamageSettings, WindowSettings
+from palpate.policy.loop.coded_window import achieved_code, analyze_coded, code_params, is_coded, window_waveform
+from palpate.policy.loop.rig import DamageSettings, StimulusSettings, WindowSettings
 from palpate.sensing.base import FrameSource
-from palpate.sensing.clip_meta import ClipGeometry, ClipLabels, ClipMeta, ClipStimulus
+from palpate.sensing.clip_meta import CODED_WAVEFORMS, ClipGeometry, ClipLabels, ClipMeta, ClipStimulus
 from palpate.sensing.video_writer import to_uint8
 
 __all__ = [
@@ -60,6 +71,9 @@ __all__ = [
     "analysis_period",
     "video_phase",
     "window_clip_meta",
+    "code_description",
+    "stimulus_fields",
+    "recording_of_phase",
 ]
 
 _log = logging.getLogger(__name__)
@@ -77,9 +91,9 @@ class WindowRecording:
     index : int
         Window number from 0.
     amplitude_mm, period_s : float
-        Commanded squeeze amplitude (mm) and period (s).
+        Commanded squeeze amplitude (mm) and period (s; for a code, one repetition).
     cycles : int
-        Commanded number of cycles.
+        Commanded number of cycles (repetitions of a code).
     frames : list of ndarray, each (rows, cols) uint8, or (rows, cols, 3) uint8 BGR
         One frame per tick, as the camera gave it rounded to 8-bit levels (the
         form it is stored in, so a replay analyses the same frames).
@@ -101,6 +115,10 @@ class WindowRecording:
         Pixels of float frames outside 0..255 that the rounding to 8 bits clipped.
     camera_dtype : str
         The dtype the camera delivered (``uint8``: stored exactly).
+    stimulus : StimulusSettings
+        The waveform played (default the raised cosine).
+    sine_period_s : float
+        The sine period the code's repetition was matched to, s (``period_s`` for the sine; NaN: unknown).
     """
 
     index: int
@@ -117,6 +135,8 @@ class WindowRecording:
     complete: bool = False
     clipped_pixels: int = 0
     camera_dtype: str = ""
+    stimulus: StimulusSettings = field(default_factory=StimulusSettings)
+    sine_period_s: float = math.nan
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything as arrays: the old ``window_NNN.npz`` form (runs now store the files of
@@ -229,8 +249,13 @@ class WindowRecorder:
         """
         fps = float(self.camera.fps)
         period = period_of(settings, fps)
-        self.recording = rec = WindowRecording(index, float(amplitude_mm), period, settings.cycles)
-        waveform = SqueezeWaveform(self.contact.opening_mm, float(amplitude_mm), period)
+        stimulus = settings.stimulus
+        if is_coded(stimulus):  # the code's repetition is speed-matched to the sine of ``period``
+            waveform = window_waveform(stimulus, self.contact.opening_mm, float(amplitude_mm), period, fps)
+        else:
+            waveform = SqueezeWaveform(self.contact.opening_mm, float(amplitude_mm), period)
+        self.recording = rec = WindowRecording(index, float(amplitude_mm), float(waveform.period_s), settings.cycles,
+                                               stimulus=stimulus, sine_period_s=period)
         limits = self.actuator.limits
         waveform.check(max_amplitude_mm=limits.max_amplitude_mm, max_speed_mm_s=limits.max_speed_mm_s)
         self._t0 = self.clock.now()
@@ -269,24 +294,31 @@ class WindowRecorder:
         if math.isfinite(self._cycle_peak):
             previous = rec.peak_effort[-1] if rec.peak_effort else math.nan
             rec.peak_effort.append(self._cycle_peak)
-            if crushed(previous, self._cycle_peak, dmg):
+            # the still reference (no squeeze) has no peaks to compare: its effort falling while the jaws
+            # hold still is the object relaxing under the contact's preload (recorded by the loop)
+            if rec.amplitude_mm > 0 and crushed(previous, self._cycle_peak, dmg):
                 raise DamageError(
                     "crushed",
                     f"peak effort fell from {previous:.3g} to {self._cycle_peak:.3g} {rest_state.effort_unit} "
                     f"in cycle {len(rec.peak_effort) - 1} of window {rec.index}: crushed",
                 )
-        problem = check_rest(self.contact, rest_state.opening_mm, rest_state.effort, dmg, opening_check=False)
-        if problem is not None:
-            raise DamageError("permanent_set", f"{problem} at the end of cycle {self._cycle} of window {rec.index}")
+        # no rest-effort check here: at a cycle's rest point a viscoelastic object's relaxed part still pulls,
+        # so its effort falls cycle after cycle although nothing is damaged; a set is told from that only by
+        # time (a relaxation recovers), which the loop's check after the window's settle gives it
         if self.stop_requested():
             raise OperatorStopError(f"operator stop: window {rec.index} ended after cycle {self._cycle}")
 
 
 def achieved_stimulus(rec: WindowRecording) -> StimulusEstimate | None:
-    """The squeeze as measured in the window's trace; None when it cannot be estimated."""
+    """The squeeze as measured in the window's trace; None when it cannot be estimated.
+
+    For a code: its measured depth range and lag (:func:`~palpate.policy.loop.coded_window.achieved_code`).
+    """
     trace = rec.trace
     if len(trace) < 8:
         return None
+    if is_coded(rec.stimulus):
+        return achieved_code(trace, rec.period_s, rec.cycles)
     t0 = trace[0].t_s
     try:
         return estimate_stimulus(trace.state_t_s - t0, trace.opening_mm, rec.period_s)
@@ -299,7 +331,7 @@ def achieved_stimulus(rec: WindowRecording) -> StimulusEstimate | None:
 class WindowAnalysis:
     """Perception's answer for one window at one gain, with the stimulus it used."""
 
-    result: AnalysisResult
+    result: AnalysisResult  # or, for a code, a CodedWindowResult (the same members the loop reads)
     achieved: StimulusEstimate | None
     period_frames: float
     period_source: str
@@ -354,6 +386,74 @@ def whole_cycle_frames(rec: WindowRecording, period_frames: float) -> int:
     return max(int(math.floor(rec.cycles * period_frames + 1e-6)), 1)
 
 
+def code_description(rec: WindowRecording) -> dict[str, object]:
+    """A coded window's stimulus for its clip metadata: the family's settings, repetition and lines."""
+    stimulus = rec.stimulus
+    waveform = waveform_from_settings(stimulus.kind, 1.0, 0.0, rec.period_s, **code_params(stimulus))
+    out: dict[str, object] = {"seed": stimulus.seed}
+    if stimulus.kind == "multisine":
+        out["harmonics"] = list(waveform.harmonics)
+    if stimulus.kind == "prbs":
+        out["order"] = int(waveform.order)
+    out["repetition_s"] = rec.period_s
+    out["sine_period_s"] = rec.sine_period_s if math.isfinite(rec.sine_period_s) else None
+    out["frequencies_hz"] = [float(f) for f in waveform.frequencies_hz]
+    out["reference"] = "achieved depth (contact minus the measured openings of the trace) at the frames' times"
+    return out
+
+
+def stimulus_fields(clip: ClipMeta | None) -> dict[str, object]:
+    """The :class:`WindowRecording` fields naming the stimulus a recorded window's clip metadata describes.
+
+    ``{"stimulus": StimulusSettings, "sine_period_s": float}``: the raised
+    cosine for a clip without a code (or without metadata), else the code's
+    family and settings, so a replay analyses the window as the loop did::
+
+        WindowRecording(..., **stimulus_fields(read_window(run, name).clip))
+    """
+    stimulus = None if clip is None else clip.stimulus
+    if stimulus is None or stimulus.waveform not in CODED_WAVEFORMS:
+        return {"stimulus": StimulusSettings(), "sine_period_s": math.nan}
+    code = stimulus.code or {}
+    harmonics = code.get("harmonics") if stimulus.waveform == "multisine" else None
+    order = code.get("order") if stimulus.waveform == "prbs" else None
+    settings = StimulusSettings(kind=stimulus.waveform, harmonics=None if harmonics is None else tuple(harmonics),
+                                order=None if order is None else int(order), seed=int(code.get("seed", 0)))
+    sine = code.get("sine_period_s")
+    return {"stimulus": settings, "sine_period_s": float(sine) if sine is not None else math.nan}
+
+
+def recording_of_phase(phase: StoredPhase, index: int | None = None) -> WindowRecording:
+    """A stored window (:func:`palpate.policy.loop.recording.read_window`) as the loop recorded it.
+
+    Amplitude, period (one repetition), cycles and the stimulus come from its
+    clip metadata (``stimulus``, ``period_s``, ``extra.window``), so
+    ``analyze_window(recording_of_phase(read_window(run, "window_002.yaml")), G, settings)``
+    analyses a coded window with the coded filter as the loop did.
+
+    Raises
+    ------
+    UserError
+        A phase without clip metadata or without its period.
+    """
+    clip = phase.clip
+    if clip is None or clip.completed().period_s is None:
+        raise UserError("the recording has no clip metadata with its stimulus period (an old run's window: "
+                        "use its record's period_s)")
+    meta = clip.completed()
+    extra = meta.extra or {}
+    return WindowRecording(
+        index=int(extra.get("window", 0) if index is None else index),
+        amplitude_mm=float(meta.stimulus.amplitude_mm or 0.0),
+        period_s=float(extra.get("commanded_period_s") or meta.period_s),
+        cycles=int(meta.stimulus.cycles or 0),
+        frames=list(phase.frames), frame_t=[float(t) for t in phase.frame_t],
+        frame_index=[int(i) for i in phase.frame_index], trace=phase.trace,
+        peak_effort=[float(p) for p in phase.peak_effort], complete=bool(extra.get("complete", True)),
+        **stimulus_fields(clip),
+    )
+
+
 def window_clip_meta(rec: WindowRecording, trials: list[dict] | None = None, *,
                      extra: dict[str, object] | None = None, labels: ClipLabels | None = None) -> ClipMeta:
     """The clip metadata of a recorded window (``palpate analyze RUN/window_NNN.mkv`` reads it).
@@ -385,7 +485,8 @@ def window_clip_meta(rec: WindowRecording, trials: list[dict] | None = None, *,
         axis_xy=tuple(analysis["axis_xy"]) if analysis.get("axis_xy") else None,
         roi_xywh=tuple(int(v) for v in analysis["roi_xywh"]) if analysis.get("roi_xywh") else None,
     )
-    phase = video_phase(rec, achieved) if achieved is not None else None
+    coded = is_coded(rec.stimulus)
+    phase = video_phase(rec, achieved) if achieved is not None and not coded else None
     if rec.clipped_pixels:
         total = sum(f.size for f in rec.frames) or 1
         _log.warning("window %d: %d of %d pixel values were outside 0..255 and clipped when stored as 8 bits",
@@ -399,9 +500,11 @@ def window_clip_meta(rec: WindowRecording, trials: list[dict] | None = None, *,
         period_s=None if period_frames and math.isfinite(fps) else rec.period_s,
         gain=float(last["gain"]) if last.get("gain") is not None else None,
         stimulus=ClipStimulus(
+            waveform=rec.stimulus.kind if coded else "raised_cosine",
             amplitude_mm=rec.amplitude_mm, amplitude_is="commanded", cycles=rec.cycles,
             achieved_amplitude_mm=None if achieved is None else float(achieved.amplitude_mm),
             phase_rad=None if phase is None or not math.isfinite(phase) else float(phase),
+            code=code_description(rec) if coded else {},
         ),
         geometry=geometry,
         labels=labels if labels is not None else ClipLabels(),
@@ -447,18 +550,31 @@ def analyze_window(
     ------
     InputError
         When the window is too short for perception.
+
+    A coded window (``rec.stimulus``) is analysed by the coded matched filter
+    (:func:`~palpate.policy.loop.coded_window.analyze_coded`): ``geometry`` is
+    not used there (the filter finds p and a from the consensus of the code's
+    lines) and ``detection_cache`` keeps its G-independent analysis.
     """
     achieved = achieved_stimulus(rec) if achieved is None else achieved
+    if is_coded(rec.stimulus):
+        coded, period_frames, source = analyze_coded(rec, gain, settings, rec.stimulus,
+                                                     detection_cache=detection_cache)
+        clip = _clip_fraction(coded.filtered)
+        return WindowAnalysis(coded, achieved, period_frames, source, clip)  # type: ignore[arg-type]
     period_frames, source = analysis_period(rec, achieved)
     video = grey_float(np.stack(rec.frames))
     video = video[: whole_cycle_frames(rec, period_frames)]
     phase = video_phase(rec, achieved) if achieved is not None else None
     result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase,
                            detection_cache=detection_cache, **(geometry or {}))
+    return WindowAnalysis(result, achieved, float(period_frames), source, _clip_fraction(result.filtered))
+
+
+def _clip_fraction(filtered: np.ndarray) -> float:
+    """Share of the amplified video's grey levels outside ``GREY_RANGE``."""
     low, high = GREY_RANGE
-    filtered = result.filtered
-    clip = float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0
-    return WindowAnalysis(result, achieved, float(period_frames), source, clip)
+    return float(np.mean((filtered < low) | (filtered > high))) if filtered.size else 0.0
 
 
 def observation(rec: WindowRecording, analysis: WindowAnalysis, null_energy: float = 0.0) -> Observation:

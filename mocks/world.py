@@ -151,19 +151,18 @@ class World:
         rest = self.rest_width_mm
         if drive_opening_mm >= rest:
             return drive_opening_mm, 0.0
-        if self.spec.is_viscoelastic:
-            return self._viscoelastic_contact(drive_opening_mm, series_stiffness_n_per_mm)
         ks = series_stiffness_n_per_mm
+        force_n = self._instant_force_n if self.spec.is_viscoelastic else self.elastic_force_n
         if ks is None:
-            return drive_opening_mm, self.elastic_force_n(rest - drive_opening_mm)
-        if self.spec.stiffness_exponent == 1.0:  # two springs in series: closed form
+            return drive_opening_mm, force_n(rest - drive_opening_mm)
+        if self.spec.stiffness_exponent == 1.0 and not self.spec.is_viscoelastic:  # two springs in series
             k = self.stiffness_n_per_mm
             jaw = (ks * drive_opening_mm + k * rest) / (ks + k)
             return jaw, ks * (jaw - drive_opening_mm)
         lo, hi = drive_opening_mm, rest  # spring force rises with the jaw opening, object force falls
         for _ in range(_BISECTION_STEPS):
             mid = 0.5 * (lo + hi)
-            if ks * (mid - drive_opening_mm) < self.elastic_force_n(rest - mid):
+            if ks * (mid - drive_opening_mm) < force_n(rest - mid):
                 lo = mid
             else:
                 hi = mid
@@ -171,26 +170,14 @@ class World:
         return jaw, ks * (jaw - drive_opening_mm)
 
     def _instant_force_n(self, compression_mm: float) -> float:
-        """Force if the compression jumped to ``compression_mm`` now: the Maxwell arm answers with its spring."""
+        """Force if the compression jumped to ``compression_mm`` now: the Maxwell arm answers with its spring.
+
+        For :meth:`contact_opening` of an object with a Maxwell arm (its current force included).
+        """
         if compression_mm <= 0:
             return 0.0
         arm = self._arm + self.spec.relaxation_stiffness_n_per_mm * (compression_mm - self._compression)
         return max(0.0, self.elastic_force_n(compression_mm) + arm)
-
-    def _viscoelastic_contact(self, drive_opening_mm: float, ks: float | None) -> tuple[float, float]:
-        """:meth:`contact_opening` for an object with a Maxwell arm (its current force included)."""
-        rest = self.rest_width_mm
-        if ks is None:
-            return drive_opening_mm, self._instant_force_n(rest - drive_opening_mm)
-        lo, hi = drive_opening_mm, rest  # spring force rises with the jaw opening, object force falls
-        for _ in range(_BISECTION_STEPS):
-            mid = 0.5 * (lo + hi)
-            if ks * (mid - drive_opening_mm) < self._instant_force_n(rest - mid):
-                lo = mid
-            else:
-                hi = mid
-        jaw = 0.5 * (lo + hi)
-        return jaw, ks * (jaw - drive_opening_mm)
 
     def _relax(self, compression_mm: float, dt: float) -> None:
         """Advance the Maxwell arm over ``dt`` s while the compression goes linearly to ``compression_mm``."""
@@ -275,7 +262,8 @@ class World:
         dt = t - self._t if math.isfinite(self._t) else 0.0
         if spec.is_viscoelastic and math.isfinite(self._t):
             self._relax(compression, dt)
-        self._rate = (compression - self._compression) / dt if dt > 0 else 0.0
+        if dt > 0:  # a second update at the same time (a gripper's last substep, then its state) keeps the rate
+            self._rate = (compression - self._compression) / dt
         self._compression = compression
         self._opening = float(jaw_opening_mm)
         self._t = float(t)

@@ -19,7 +19,10 @@ squeezed from the contact opening it leaves the jaws on every release
 preload the effort stays positive.  A step whose effort still fell to the
 effort noise (``damage.effort_tolerance``) during its analysed cycles lost
 the object: it is left out of the response and its record says so.  The
-damage checks compare with the contact's rest effort, as a window's do.
+damage checks are a window's: a crush at every cycle boundary, and at the
+end the rest compared with the still reference window's rest effort, read
+again after ``damage.recovery_hold_s`` when it fell (a relaxation recovers,
+a set does not).
 
 Why it runs before the grip check: the grip check presses deeper than any
 window (up to ``proof_factor`` x the lifting effort) and may leave a set or

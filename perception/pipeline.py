@@ -72,7 +72,8 @@ from palpate.perception.statistics import (
 )
 from palpate.perception.squeeze_model import fit_displacement_model
 
-__all__ = ["AnalysisSettings", "AnalysisResult", "DEFAULT_ANALYSIS", "DetectionCache", "analyze_video", "validate_clip"]
+__all__ = ["AnalysisSettings", "AnalysisResult", "DEFAULT_ANALYSIS", "DetectionCache", "analyze_video", "validate_clip",
+           "motion_summary", "finite_or_none"]
 
 log = logging.getLogger(__name__)
 
@@ -234,6 +235,42 @@ class AnalysisSettings(Validated):
 DEFAULT_ANALYSIS = AnalysisSettings(n_harmonics=2, filter=FilterSettings(max_harmonic=2))
 
 
+def finite_or_none(x: float | None) -> float | None:
+    """``x`` as a float, or None when it is missing or not finite (JSON has no NaN)."""
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def motion_summary(result: Any) -> dict[str, Any]:
+    """The JSON-ready keys every estimator's result shares (an :class:`AnalysisResult` or the coded window's).
+
+    ``result`` offers ``periodic``, ``nu``, ``normalized_cycle``, ``abs_flow``,
+    ``abs_flow_per_gain``, ``energy``, ``energy_per_gain2``, ``snr``,
+    ``center_xy``, ``axis_xy``, ``axis_source``, ``roi``, ``period_frames``,
+    ``gain``, ``frames_used``, ``estimator``, ``analysis_scale`` and ``note``.
+    """
+    num = finite_or_none
+    return {
+        "periodic": bool(result.periodic),
+        "nu": num(result.nu),
+        "normalized_cycle_averaged": {k: num(v) for k, v in result.normalized_cycle.items()},
+        "abs_flow_px_per_frame": num(result.abs_flow),
+        "abs_flow_per_unit_gain_px_per_frame": num(result.abs_flow_per_gain),
+        "energy_px2_per_frame2": num(result.energy),
+        "energy_per_unit_gain2": num(result.energy_per_gain2),
+        "snr": num(result.snr),
+        "center_xy": [float(v) for v in result.center_xy],
+        "axis_xy": [float(v) for v in result.axis_xy],
+        "axis_source": result.axis_source,
+        "roi_xywh": [int(v) for v in result.roi],
+        "period_frames": float(result.period_frames),
+        "gain": float(result.gain),
+        "frames_used": int(result.frames_used),
+        "estimator": result.estimator,
+        "analysis_scale": float(result.analysis_scale),
+        "note": result.note,
+    }
+
+
 @dataclass
 class AnalysisResult:
     """What ``analyze_video`` found (arrays kept for figures).
@@ -290,42 +327,23 @@ class AnalysisResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""
-
-        def num(x: float | None) -> float | None:
-            return None if x is None or not math.isfinite(x) else float(x)
-
-        return {
-            "periodic": bool(self.periodic),
-            "nu": num(self.nu),
+        num = finite_or_none
+        out = motion_summary(self)
+        out.update({
             "nu_per_frame": num(self.nu_per_frame),
             "normalized": {k: num(v) for k, v in self.normalized.items()},
-            "normalized_cycle_averaged": {k: num(v) for k, v in self.normalized_cycle.items()},
-            "abs_flow_px_per_frame": num(self.abs_flow),
-            "abs_flow_per_unit_gain_px_per_frame": num(self.abs_flow_per_gain),
-            "energy_px2_per_frame2": num(self.energy),
-            "energy_per_unit_gain2": num(self.energy_per_gain2),
-            "snr": num(self.snr),
             "detection_energy_px2_per_frame2": num(self.detection_energy),
             "detection_snr": num(self.detection_snr),
             "snr_noise_floor": num(self.snr_noise_floor),
-            "center_xy": [float(v) for v in self.center_xy],
-            "axis_xy": [float(v) for v in self.axis_xy],
             "axis_confident": bool(self.axis_confident),
-            "axis_source": self.axis_source,
-            "roi_xywh": [int(v) for v in self.roi],
-            "period_frames": float(self.period_frames),
-            "gain": float(self.gain),
-            "frames_used": int(self.frames_used),
-            "estimator": self.estimator,
             "flow_method": self.flow_method,
-            "analysis_scale": float(self.analysis_scale),
             "nu_form": (
                 "lock-in displacement, smooth squeeze model (harmonic images first); nu_per_frame is the paper's eq. 7"
                 if self.estimator == "lockin"
                 else "cycle-averaged (harmonic projection first); nu_per_frame is the paper's eq. 7"
             ),
-            "note": self.note,
-        }
+        })
+        return out
 
 
 def validate_clip(video: np.ndarray, period_frames: float) -> np.ndarray:

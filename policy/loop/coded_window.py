@@ -68,7 +68,7 @@ from palpate.perception.decomposition import COMPONENTS, unit_fields
 from palpate.perception.errors import InputError
 from palpate.perception.lockin import lockin_displacement
 from palpate.perception.matched_filter import matched_filter
-from palpate.perception.pipeline import AnalysisSettings, DetectionCache
+from palpate.perception.pipeline import AnalysisSettings, DetectionCache, motion_summary
 from palpate.policy.loop.recording import grey_float
 from palpate.policy.loop.rig import StimulusSettings
 
@@ -319,33 +319,13 @@ class CodedWindowResult:
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays): the keys of ``AnalysisResult.summary`` that apply, plus ``coded``."""
-
-        def num(x: float | None) -> float | None:
-            return None if x is None or not math.isfinite(x) else float(x)
-
-        return {
-            "periodic": bool(self.periodic),
-            "nu": num(self.nu),
-            "normalized_cycle_averaged": {k: num(v) for k, v in self.normalized_cycle.items()},
-            "abs_flow_px_per_frame": num(self.abs_flow),
-            "abs_flow_per_unit_gain_px_per_frame": num(self.abs_flow_per_gain),
-            "energy_px2_per_frame2": num(self.energy),
-            "energy_per_unit_gain2": num(self.energy_per_gain2),
-            "snr": num(self.snr),
-            "center_xy": [float(v) for v in self.center_xy],
-            "axis_xy": [float(v) for v in self.axis_xy],
-            "axis_source": self.axis_source,
-            "roi_xywh": [int(v) for v in self.roi],
-            "period_frames": float(self.period_frames),
-            "gain": float(self.gain),
-            "frames_used": int(self.frames_used),
-            "estimator": self.estimator,
-            "analysis_scale": float(self.analysis_scale),
+        out = motion_summary(self)
+        out.update({
             "nu_form": "coded matched filter: eq. 7 of the modelled motion at the code's accepted lines",
             "reference": self.reference_source,
             "coded": self.coded.summary(),
-            "note": self.note,
-        }
+        })
+        return out
 
 
 #: the coded analysis of each window, kept with the DetectionCache the loop passes per window (one per clip)

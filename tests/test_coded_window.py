@@ -8,7 +8,7 @@ must be its), and the sine run on the same object (nu must agree).
 
 from __future__ import annotations
 
-import dataclasses
+import json
 import math
 
 import numpy as np
@@ -19,13 +19,14 @@ from palpate.actuators.trace import Trace
 from palpate.config import ConfigError
 from palpate.perception.coded_filter import coded_analysis
 from palpate.perception.pipeline import DEFAULT_ANALYSIS
+from palpate.policy.cli.main import main
 from palpate.policy.cli.report_replay import loop_recording
 from palpate.policy.loop.coded_window import coded_settings
 from palpate.policy.loop.probe import run_probe
 from palpate.policy.loop.records import RunWriter, read_run
 from palpate.policy.loop.recording import read_window
 from palpate.policy.loop.rig import WindowSettings, build_rig, load_rig_config
-from palpate.policy.loop.window import analyze_window, recording_of_phase, stimulus_fields
+from palpate.policy.loop.window import analyze_window, recording_of_phase
 
 SINE_PERIOD_S = 15 / 60.0  # the mock rig's window: 15 frames at 60 fps
 FPS = 60.0
@@ -176,7 +177,7 @@ def test_a_stored_coded_window_analysed_again_gives_the_loops_numbers(probed):
     event = run.of("window")[-1]
     trial = event["trials"][-1]
     phase = read_window(run.path, event["file"])
-    replayed = dataclasses.replace(loop_recording(run, event), **stimulus_fields(phase.clip))  # the replay's way
+    replayed = loop_recording(run, event)  # the replay's way
     rec = recording_of_phase(phase)  # from the clip metadata alone (palpate analyze)
     assert rec.stimulus == replayed.stimulus and rec.stimulus.kind == "multisine"
     assert rec.period_s == pytest.approx(event["period_s"]) and replayed.period_s == pytest.approx(event["period_s"])
@@ -185,6 +186,32 @@ def test_a_stored_coded_window_analysed_again_gives_the_loops_numbers(probed):
     again = analyze_window(rec, trial["gain"], DEFAULT_ANALYSIS)
     assert again.result.energy == pytest.approx(trial["analysis"]["energy_px2_per_frame2"], rel=1e-9)
     assert again.result.nu == pytest.approx(trial["analysis"]["nu"], rel=1e-9)
+
+
+def test_analyze_and_replay_of_a_coded_run_use_the_coded_filter(probed, capsys):
+    """`palpate analyze RUN` and `palpate replay RUN` give the loop's own numbers for a coded window."""
+    _, _, run = probed("multisine")
+    last = run.of("window")[-1]["trials"][-1]["analysis"]
+    assert main(["analyze", str(run.path), "--json"]) == 0
+    analysed = json.loads(capsys.readouterr().out)
+    assert analysed["estimator"] == "coded" and analysed["reference"].startswith("achieved")
+    assert analysed["nu"] == pytest.approx(last["nu"], rel=1e-5)
+    assert main(["replay", str(run.path), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    windows = replayed["windows"]
+    assert len(windows) == len(run.of("window"))
+    # the same analysis again: equal up to float32 summation order (a sine analysis at the repetition would be
+    # far off: E 0.003 against 0.05, nu 0.2 against 0.78)
+    assert [w["new"]["nu"] for w in windows] == pytest.approx([w["recorded"]["nu"] for w in windows], rel=1e-5)
+    assert [w["new"]["energy"] for w in windows] == pytest.approx([w["recorded"]["energy"] for w in windows],
+                                                                  rel=1e-5)
+
+
+def test_analyze_refuses_sine_options_on_a_coded_window(probed, capsys):
+    _, _, run = probed("multisine")
+    assert main(["analyze", str(run.path), "--center", "60,40"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "coded window (multisine)" in err[0] and "--center" in err[0]
 
 
 def test_stimulus_settings_default_to_the_sine_and_refuse_another_familys_keys():

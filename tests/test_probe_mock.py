@@ -120,6 +120,12 @@ def _first_enough(p: Probed) -> tuple[float, float]:
     return line.amplitude_mm, line.gain
 
 
+@pytest.mark.parametrize("name", ["F1", "F2", "RIGID"])
+def test_an_elastic_object_records_no_relaxation(probe, name):
+    """Only a viscoelastic object's rest effort falls while the jaws hold still (tests/test_relaxation_vs_set.py)."""
+    assert not probe(name, None).run.of("relaxation")
+
+
 def test_stiff_foam_needs_more_amplitude_or_gain_than_soft_foam(probe):
     a1, g1 = _first_enough(probe("F1", None))
     a2, g2 = _first_enough(probe("F2", None))

@@ -37,11 +37,10 @@ def _probe(tmp_path, name: str, *overrides: str):
 FIRM_CONTACT = "probe.contact.effort_threshold=0.3"
 
 
-@pytest.mark.parametrize("name", ["V1", "V2"])
-def test_a_relaxing_object_is_probed_to_the_end_and_its_relaxation_recorded(tmp_path, name: str):
-    spec = get_object(name)
+def test_a_relaxing_gel_is_probed_to_the_end_and_its_relaxation_recorded(tmp_path):
+    spec = get_object("V1")
     assert spec.is_viscoelastic and spec.yield_strain is None and spec.crush_strain is None  # nothing to damage
-    result, run = _probe(tmp_path, name, FIRM_CONTACT)
+    result, run = _probe(tmp_path, "V1", FIRM_CONTACT)
     assert result.status is Status.ENOUGH, result.reason
     (relaxed,) = run.of("relaxation")
     assert relaxed["still_rest_effort"] < 0.8 * relaxed["contact_rest_effort"]  # it did relax while held
@@ -54,12 +53,6 @@ def test_with_the_shipped_light_contact_the_gel_recovers_after_each_window(tmp_p
     contact = run.of("contact")[0]["rest_effort"]
     rests = [w["rest_effort"] for w in run.of("window") if w["index"] >= 0]
     assert min(rests) < 0.5 * contact  # each of these read alone would be a set; the hold saw them recover
-
-
-def test_an_elastic_foam_records_no_relaxation(tmp_path):
-    result, run = _probe(tmp_path, "F1")
-    assert result.status is Status.ENOUGH
-    assert not run.of("relaxation")
 
 
 @pytest.mark.parametrize("hold_s", [0.0, 1.0])

@@ -8,7 +8,9 @@ one), the speed ratios and end-point error side by side (DIS and Farneback
 for reference).  Best of ``repeat`` runs each.  The headline compares
 palpate's LK with ``sigma`` 4 (the window of ilk's ``radius=7``, a 15x15 box
 of std 4.3 px) with ilk on the same pairs in the same run; the default
-``sigma`` 8 is printed beside it.
+``sigma`` 8 is printed beside it, and sigma 4 with OpenCV on one thread
+(how a pair runs when ``estimate_flow`` already computes pairs in parallel;
+beside the default it shows what OpenCV's thread sync costs).
 
     .venv/bin/python bench/bench_flow.py
 """
@@ -67,28 +69,40 @@ def _time(fn, repeat=3):
     return best, best_cpu, out
 
 
+def _one_thread(fn):
+    """``fn()`` with OpenCV on one thread (as a pair runs when pairs are computed in parallel)."""
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return fn()
+    finally:
+        cv2.setNumThreads(threads)
+
+
 def main() -> None:
     cases = [c for c in (_sintel(), _synthetic()) if c is not None]
     lk, dis, farneback = get_backend("lk"), get_backend("dis"), get_backend("farneback")
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}; {os.cpu_count()} CPUs, "
           f"OpenCV threads {cv2.getNumThreads()} (skimage: 1)")
     headline = []
-    print(f"{'pair':<24}{'method':<30}{'wall s':>8}{'cpu s':>8}{'EPE px':>8}{'wall vs ilk':>12}{'cpu vs ilk':>11}")
+    print(f"{'pair':<24}{'method':<32}{'wall s':>8}{'cpu s':>8}{'EPE px':>8}{'wall vs ilk':>12}{'cpu vs ilk':>11}")
     for name, a, b, truth, mask in cases:
         t_ilk, c_ilk, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7), repeat=2)
         rows = [("skimage optical_flow_ilk r=7", t_ilk, c_ilk, np.dstack([uu, vv]))]
         for label, fn in (("palpate lk (sigma 8)", lambda: lk(a, b)[0]),
                           ("palpate lk (sigma 4)", lambda: lk(a, b, sigma=4.0)[0]),
+                          ("palpate lk (sigma 4, 1 thread)", lambda: _one_thread(lambda: lk(a, b, sigma=4.0)[0])),
                           ("opencv dis (medium)", lambda: dis(a, b)[0]),
                           ("opencv farneback", lambda: farneback(a, b)[0])):
             rows.append((label, *_time(fn, repeat=5)))
         epe = {}
         for label, t, c, flow in rows:
             epe[label] = endpoint_error(flow, truth, mask)
-            print(f"{name:<24}{label:<30}{t:>8.3f}{c:>8.3f}{epe[label]:>8.3f}{t_ilk / t:>12.1f}{c_ilk / c:>11.1f}")
-        ilk, lk8, lk4 = rows[0], rows[1], rows[2]
-        headline.append(f"{name}: palpate lk (sigma 4) {t_ilk / lk4[1]:.0f}x faster than ilk (wall; {c_ilk / lk4[2]:.0f}x "
-                        f"CPU), EPE {epe[lk4[0]]:.4f} vs {epe[ilk[0]]:.4f} px; default sigma 8: "
+            print(f"{name:<24}{label:<32}{t:>8.3f}{c:>8.3f}{epe[label]:>8.3f}{t_ilk / t:>12.1f}{c_ilk / c:>11.1f}")
+        ilk, lk8, lk4, lk4one = rows[0], rows[1], rows[2], rows[3]
+        headline.append(f"{name}: palpate lk (sigma 4) {t_ilk / lk4[1]:.0f}x faster than ilk (wall; "
+                        f"{c_ilk / lk4[2]:.0f}x CPU), EPE {epe[lk4[0]]:.4f} vs {epe[ilk[0]]:.4f} px; on 1 OpenCV "
+                        f"thread {t_ilk / lk4one[1]:.0f}x (CPU {c_ilk / lk4one[2]:.0f}x); default sigma 8: "
                         f"{t_ilk / lk8[1]:.0f}x, EPE {epe[lk8[0]]:.4f} px")
     print()
     for line in headline:

@@ -20,10 +20,13 @@ wrong vectors from occlusions and flat patches are removed before the
 warp spreads them (Sintel, sigma 4: EPE 0.44 instead of 0.54 px; a
 linear field, a squeeze, passes unchanged).
 
-Speed comes from the layout, not from fewer warps: per warp one ``remap``,
-two Gaussian-windowed sums and four products per pixel for the closed-form
-2x2 solve, all OpenCV primitives on float32 (multi-threaded), with
-preallocated buffers.  A wide
+Speed comes from the layout, not from fewer warps: per warp one ``remap``
+(its map is the flow itself, ``WARP_RELATIVE_MAP``: no coordinate planes
+to add), two Gaussian-windowed sums and four products per pixel for the
+closed-form 2x2 solve, all OpenCV primitives on float32 (multi-threaded)
+writing into buffers that each thread keeps per level shape and reuses for
+the next pair (a warp allocates nothing; fresh megabyte planes cost page
+faults on every pair).  A wide
 window (sigma >= 2.5 px) is summed on a reduced copy (see :func:`_blur`),
 and the closed-form 2x2 solve is done on the grid of its first halving,
 where the windowed sums are band-limited; the flow is held on that grid
@@ -45,6 +48,7 @@ guess).
 from __future__ import annotations
 
 import math
+import threading
 from functools import lru_cache
 
 import cv2
@@ -56,15 +60,26 @@ __all__ = ["lucas_kanade_pair", "structure_tensor_min_eigenvalue", "pixel_grid"]
 
 _SCHARR_SCALE = 1.0 / 32.0
 _PYR_VARIANCE = 1.0  # variance (px^2 of the finer level) of the 5-tap kernel of pyrDown and of pyrUp
-#: median filter of the flow before every warp (as in scikit-image's ilk ``prefilter`` and Sun, Roth and
-#: Black's "secrets" of warping flow): it removes the isolated wrong vectors that occlusions and flat patches
-#: leave, which every later warp would otherwise spread; 5x5 px on the full grid, 3x3 on the halved grid of a
-#: wide window (about the same extent; OpenCV's float median takes 3 or 5)
 #: the window's Gaussian is cut at this many sigma (OpenCV's default for float images is 4): the 0.3 % of its
 #: mass beyond 3 sigma changes no sum that matters, and the kernel is a quarter shorter
 GAUSSIAN_HALF_WIDTH = 3.0
+#: median filter of the flow before every warp (as in scikit-image's ilk ``prefilter`` and Sun, Roth and
+#: Black's "secrets" of warping flow): it removes the isolated wrong vectors that occlusions and flat patches
+#: leave, which every later warp would otherwise spread; 5x5 px on the full grid, and 5x5 on the halved grid
+#: of a wide window too (3x3 there, the same extent, loses most of the gain: Sintel, sigma 4, EPE 0.50
+#: instead of 0.43 px)
 MEDIAN_FULL_GRID = 5
 MEDIAN_HALVED_GRID = 5
+#: a window is halved while the Gaussian it leaves on the halved grid has at least this std (px of that grid):
+#: 1 px for the first halving, whose grid the solve then uses (the sums are band-limited there); 0.5 px for
+#: deeper ones, which only pass the sums through (pyrDown and pyrUp are near-Gaussian themselves: the window's
+#: std stays within 1 % of sigma for 2-16 px).  Sigma 4 then sums with a 5-tap Gaussian on the quarter grid
+#: instead of a 13-tap one on the halved grid (a third less time per window); end-point error, bench/bench_flow.py,
+#: Sintel 0.433 instead of 0.437 px, synthetic 0.0508 instead of 0.0507 px
+_MIN_REST_FIRST = 1.0
+_MIN_REST_DEEPER = 0.5
+#: bilinear warp whose map is the flow itself (OpenCV adds each pixel's own position): no coordinate planes
+_WARP = cv2.INTER_LINEAR | cv2.WARP_RELATIVE_MAP
 
 
 def _gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +102,8 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     (reduced pixel i sits on finer pixel 2i for both).  Each halving and
     each doubling smooths with a variance of one pixel of the finer level,
     which is subtracted from the window's; the window is smooth, so nothing
-    aliases, and it costs a fraction of a full-size 8-sigma kernel.
+    aliases, and it costs a fraction of a full-size 8-sigma kernel.  How
+    far it halves: :data:`_MIN_REST_FIRST`, :data:`_MIN_REST_DEEPER`.
     """
     return _reduced_blur(image, sigma, keep_first_halving=False)
 
@@ -112,7 +128,8 @@ def _blur_plan(sigma: float, rows: int, cols: int) -> tuple[tuple[tuple[int, int
     shapes: list[tuple[int, int]] = []
     while True:
         pair = 2.0 * _PYR_VARIANCE * 4 ** len(shapes)  # one more halving and its doubling
-        if sigma * sigma - variance - pair < (2.0 * 2 ** len(shapes)) ** 2 or min(rows, cols) < 32:
+        least = _MIN_REST_DEEPER if shapes else _MIN_REST_FIRST  # std left on the grid this halving makes
+        if sigma * sigma - variance - pair < (least * 2 ** (len(shapes) + 1)) ** 2 or min(rows, cols) < 32:
             break
         variance += pair
         shapes.append((cols, rows))
@@ -120,13 +137,27 @@ def _blur_plan(sigma: float, rows: int, cols: int) -> tuple[tuple[tuple[int, int
     return tuple(shapes), math.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
 
 
+def _halves(sigma: float, rows: int, cols: int) -> bool:
+    """Whether the window of std ``sigma`` on a (rows, cols) level is summed (and solved) on a halved grid."""
+    return bool(_blur_plan(float(sigma), rows, cols)[0])
+
+
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return _blur(ix * ix, sigma), _blur(ix * iy, sigma), _blur(iy * iy, sigma)
 
 
 def _min_eigenvalue(sxx: np.ndarray, sxy: np.ndarray, syy: np.ndarray) -> np.ndarray:
-    half_trace = 0.5 * (sxx + syy)
-    return np.maximum(half_trace - np.sqrt((0.5 * (sxx - syy)) ** 2 + sxy * sxy), 0.0).astype(np.float32)
+    # (Sxx + Syy) / 2 - sqrt(((Sxx - Syy) / 2)^2 + Sxy^2), in place on two temporaries (numpy: the same bits
+    # in every thread, which OpenCV's SIMD/scalar split of cv2.magnitude is not)
+    half_trace = np.add(sxx, syy)
+    half_trace *= 0.5
+    radius = np.subtract(sxx, syy)
+    radius *= 0.5
+    np.square(radius, out=radius)
+    radius += sxy * sxy
+    np.sqrt(radius, out=radius)
+    half_trace -= radius
+    return np.maximum(half_trace, 0.0, out=half_trace).astype(np.float32, copy=False)
 
 
 def structure_tensor_min_eigenvalue(image: np.ndarray, sigma: float = 2.0) -> np.ndarray:
@@ -163,31 +194,48 @@ def _resize_flow(flow: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
-@lru_cache(maxsize=16)
-def _planar_grid(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates as two contiguous (rows, cols) float32 planes ``x``, ``y`` (read-only, shared)."""
-    grid = pixel_grid(rows, cols)
-    x, y = np.ascontiguousarray(grid[..., 0]), np.ascontiguousarray(grid[..., 1])
-    x.flags.writeable = False
-    y.flags.writeable = False
-    return x, y
+class _Window:
+    """The Gaussian window of :func:`_reduced_blur` on (rows, cols) images, written into a given buffer.
 
-
-def _blur_to_first_halving(image: np.ndarray, sigma: float) -> np.ndarray:
-    """:func:`_blur` without its last ``pyrUp``: the window on the grid of the first halving.
-
-    Pixel ``i`` of the result sits on pixel ``2 i`` of ``image``; ``pyrUp``
-    of it is :func:`_blur` of ``image``.  Only for a window that
-    :func:`_blur_plan` reduces at least once.
+    The chain of ``pyrDown``, Gaussian and ``pyrUp`` is planned once per
+    pyramid level and its intermediate images are preallocated, so a warp
+    allocates nothing (each call of the window is one pass of each step).
     """
-    return _reduced_blur(image, sigma, keep_first_halving=True)
 
+    def __init__(self, rows: int, cols: int, sigma: float, *, keep_first_halving: bool) -> None:
+        shapes, rest = _blur_plan(float(sigma), rows, cols)
+        steps: list[tuple[str, tuple[int, int]]] = []  # (kind, (cols, rows) of its result)
+        size = (cols, rows)
+        for _ in shapes:
+            size = ((size[0] + 1) // 2, (size[1] + 1) // 2)
+            steps.append(("down", size))
+        if rest > 0.3:
+            steps.append(("blur", size))
+        for up in reversed(shapes[1:] if keep_first_halving else shapes):
+            steps.append(("up", up))
+        self.rest = rest
+        self.kernel = 2 * math.ceil(GAUSSIAN_HALF_WIDTH * rest) + 1
+        self.shape = (size[1], size[0]) if not steps else (steps[-1][1][1], steps[-1][1][0])  # (rows, cols) out
+        self.steps = [(kind, dims, np.empty((dims[1], dims[0]), np.float32)) for kind, dims in steps]
 
-def _upsample(flow: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """One flow plane of a coarser pyramid level onto the next finer one (``pyrUp``, in finer px)."""
-    out = cv2.pyrUp(flow, dstsize=(shape[1], shape[0]))
-    out *= np.float32(2.0)
-    return out
+    def __call__(self, image: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The window of ``image`` into ``out`` (shape :attr:`shape`, float32); returns ``out``."""
+        if not self.steps:
+            np.copyto(out, image)
+            return out
+        source = image
+        last = len(self.steps) - 1
+        for index, (kind, dims, buffer) in enumerate(self.steps):
+            target = out if index == last else buffer
+            if kind == "down":
+                cv2.pyrDown(source, dst=target, dstsize=dims, borderType=cv2.BORDER_REPLICATE)
+            elif kind == "blur":
+                cv2.GaussianBlur(source, (self.kernel, self.kernel), self.rest, dst=target,
+                                 borderType=cv2.BORDER_REPLICATE)
+            else:
+                cv2.pyrUp(source, dst=target, dstsize=dims)
+            source = target
+        return out
 
 
 class _DampedSolver:
@@ -196,40 +244,93 @@ class _DampedSolver:
     ``S`` = windowed ``[Ix Ix, Ix Iy, Iy Iy]``; ``r`` = ``regularization``
     times its mean trace (set by the first tensor a level sees).  The
     inverse is formed once per tensor, so each warp with a fixed tensor costs
-    four products per pixel.
+    four products per pixel; everything is written into ``buffers`` (six
+    float32 planes of the tensor's shape).
     """
 
-    def __init__(self, regularization: float, step: np.float32) -> None:
+    def __init__(self, regularization: float, step: np.float32, buffers: tuple[np.ndarray, ...]) -> None:
         self.regularization = regularization
         self.step = step
         self.ridge: np.float32 | None = None
+        self.inverse = buffers[:3]  # [[kxx, -kxy], [-kxy, kyy]]
+        self.du, self.dv, self.scratch = buffers[3:6]
 
     def set_tensor(self, sxx: np.ndarray, sxy: np.ndarray, syy: np.ndarray) -> None:
         if self.ridge is None:
             self.ridge = np.float32(self.regularization * (float(sxx.mean()) + float(syy.mean())) + 1e-12)
-        kxx = syy + self.ridge
-        kyy = sxx + self.ridge
-        inv_det = kxx * kyy
-        inv_det -= sxy * sxy
+        kxx, kxy, kyy = self.inverse
+        inv_det = self.scratch
+        np.add(syy, self.ridge, out=kxx)
+        np.add(sxx, self.ridge, out=kyy)
+        np.multiply(kxx, kyy, out=inv_det)
+        np.multiply(sxy, sxy, out=kxy)
+        inv_det -= kxy
         np.reciprocal(inv_det, out=inv_det)
         kxx *= inv_det
         kyy *= inv_det
-        self.inverse = (kxx, sxy * inv_det, kyy)  # [[kxx, -kxy], [-kxy, kyy]]
+        np.multiply(sxy, inv_det, out=kxy)
         self.tensor = (sxx, sxy, syy)
 
     def update(self, bx: np.ndarray, by: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         kxx, kxy, kyy = self.inverse
-        du = kxx * bx
-        du -= kxy * by
-        dv = kyy * by
-        dv -= kxy * bx
+        du, dv, scratch = self.du, self.dv, self.scratch
+        np.multiply(kxx, bx, out=du)
+        np.multiply(kxy, by, out=scratch)
+        du -= scratch
+        np.multiply(kyy, by, out=dv)
+        np.multiply(kxy, bx, out=scratch)
+        dv -= scratch
         np.clip(du, -self.step, self.step, out=du)
         np.clip(dv, -self.step, self.step, out=dv)
         return du, dv
 
 
-def _median(flow: np.ndarray, size: int) -> None:
-    """``size`` x ``size`` median of one flow plane, in place (0: none).
+class _LevelWork:
+    """The window plan and every buffer one pyramid level's refinement writes (reused, see :func:`_level_work`).
+
+    Planes of the level, (rows, cols): the level's frames ``a``, ``b`` (for
+    levels below the input), the flow ``u``, ``v``, the gradients, the warped
+    frame and a product; planes of the solve grid (the window's output):
+    the tensor, ``b`` of the normal equations, the solver's six, the flow
+    held there and its 16-bit median images.
+    """
+
+    def __init__(self, rows: int, cols: int, sigma: float) -> None:
+        self.half = _halves(sigma, rows, cols)
+        self.window = _Window(rows, cols, sigma, keep_first_halving=self.half)
+        level = (rows, cols)
+        solve = self.window.shape if self.half else level
+        self.a, self.b, self.u, self.v, self.ix, self.iy, self.warped, self.product = (
+            np.empty(level, np.float32) for _ in range(8))
+        self.sums = tuple(np.empty(self.window.shape, np.float32) for _ in range(5))  # sxx, sxy, syy, bx, by
+        self.solver = tuple(np.empty(self.window.shape, np.float32) for _ in range(6))
+        self.state = (np.empty(solve, np.float32), np.empty(solve, np.float32)) if self.half else (self.u, self.v)
+        self.quantised = (np.empty(solve, np.uint16), np.empty(solve, np.uint16))
+
+
+#: per-thread cache of :class:`_LevelWork` by (rows, cols, sigma): consecutive pairs of a video reuse the same
+#: buffers instead of fresh ones (fresh megabyte planes cost page faults and system time on every pair,
+#: a fifth of the pair's time at 1024x436); a thread that meets more shapes than this starts afresh
+_WORK_CACHE_SIZE = 16
+_work_cache = threading.local()
+
+
+def _level_work(rows: int, cols: int, sigma: float) -> _LevelWork:
+    """This thread's :class:`_LevelWork` for a (rows, cols) level and window ``sigma`` (made on first use)."""
+    store = getattr(_work_cache, "levels", None)
+    if store is None:
+        store = _work_cache.levels = {}
+    key = (rows, cols, float(sigma))
+    work = store.get(key)
+    if work is None:
+        if len(store) >= _WORK_CACHE_SIZE:
+            store.clear()
+        work = store[key] = _LevelWork(rows, cols, sigma)
+    return work
+
+
+def _median(flow: np.ndarray, size: int, quantised: tuple[np.ndarray, np.ndarray]) -> None:
+    """``size`` x ``size`` median of one flow plane, in place (0: none); ``quantised``: two uint16 buffers.
 
     Done on a 16-bit quantisation of the plane's range: the median commutes
     with that monotonic map, so the only change is the rounding, below
@@ -240,29 +341,33 @@ def _median(flow: np.ndarray, size: int) -> None:
     low, high = cv2.minMaxLoc(flow)[:2]
     if not high > low:
         return
-    quantised = cv2.normalize(flow, None, 0, 65535, cv2.NORM_MINMAX, cv2.CV_16U)  # rounds to nearest
-    median = cv2.medianBlur(quantised, size)
+    levels, median = quantised
+    cv2.normalize(flow, levels, 0, 65535, cv2.NORM_MINMAX, cv2.CV_16U)  # rounds to nearest
+    cv2.medianBlur(levels, size, dst=median)
     cv2.addWeighted(median, (high - low) / 65535.0, median, 0.0, low, dst=flow, dtype=cv2.CV_32F)
 
 
 def _refine_level(
     a: np.ndarray,
     b: np.ndarray,
-    u: np.ndarray,
-    v: np.ndarray,
+    work: _LevelWork,
     sigma: float,
     iterations: int,
     solver: _DampedSolver,
     tolerance: float,
     symmetric: bool,
     coarser: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
-    """Warp-and-solve ``iterations`` times on one pyramid level; ``u``, ``v`` (px of this level) in place.
+    *,
+    confidence: bool = True,
+) -> np.ndarray | None:
+    """Warp-and-solve ``iterations`` times on one pyramid level; the flow ``work.u``, ``work.v`` in place.
 
-    ``coarser``: the flow of the next coarser level (px of that level) that
-    ``u``, ``v`` were upsampled from, if any.  ``symmetric``: gradients of
-    the mean of the first and the warped second frame, recomputed every warp
-    (else the first frame's, and its tensor, once per level).
+    ``work.u``, ``work.v`` (px of this level) hold the starting flow, except
+    on a wide window whose halved grid is the grid of ``coarser``, the flow
+    of the next coarser level (px of that level): the level starts from it
+    (``u = pyrUp(2 u_coarser)``).  ``symmetric``: gradients of the mean of
+    the first and the warped second frame, recomputed every warp (else the
+    first frame's, and its tensor, once per level).
 
     A wide window's sums and solve live on the grid of its first halving
     (see the module docstring); the flow is then held there too (the level's
@@ -270,64 +375,68 @@ def _refine_level(
     the updates give it), and the median between warps runs on that grid.
 
     Returns the smaller eigenvalue of the (last) structure tensor on this
-    level's grid, (grey/px)^2 of this level.
+    level's grid, (grey/px)^2 of this level (None unless ``confidence``).
     """
     rows, cols = a.shape
-    grid_x, grid_y = _planar_grid(rows, cols)
-    half = bool(_blur_plan(float(sigma), rows, cols)[0])  # wide window: sums and solve on the halved grid
-    window = _blur_to_first_halving if half else _blur
-    map_x, map_y, warped, residual, product = (np.empty_like(a) for _ in range(5))
+    half, window, u, v = work.half, work.window, work.u, work.v
+    warped, product, ix, iy = work.warped, work.product, work.ix, work.iy
+    sxx, sxy, syy, bx, by = work.sums
+    state_u, state_v = work.state
     if half:
-        halved = ((rows + 1) // 2, (cols + 1) // 2)
-        if coarser is not None and coarser[0].shape == halved:  # the coarser level's grid: u = pyrUp(2 u_coarser)
-            state_u, state_v = coarser[0] * np.float32(2.0), coarser[1] * np.float32(2.0)
+        if coarser is not None and coarser[0].shape == state_u.shape:
+            np.multiply(coarser[0], np.float32(2.0), out=state_u)
+            np.multiply(coarser[1], np.float32(2.0), out=state_v)
         else:
-            state_u, state_v = np.ascontiguousarray(u[::2, ::2]), np.ascontiguousarray(v[::2, ::2])
+            np.copyto(state_u, u[::2, ::2])
+            np.copyto(state_v, v[::2, ::2])
         median = MEDIAN_HALVED_GRID
     else:
-        state_u, state_v, median = u, v, MEDIAN_FULL_GRID
+        median = MEDIAN_FULL_GRID
 
-    def tensor_of(ix: np.ndarray, iy: np.ndarray) -> None:
+    def tensor_of() -> None:
         np.multiply(ix, ix, out=product)
-        sxx = window(product, sigma)
+        window(product, sxx)
         np.multiply(ix, iy, out=product)
-        sxy = window(product, sigma)
+        window(product, sxy)
         np.multiply(iy, iy, out=product)
-        solver.set_tensor(sxx, sxy, window(product, sigma))
+        solver.set_tensor(sxx, sxy, window(product, syy))
 
-    ix, iy = _gradients(a)
+    cv2.Scharr(a, cv2.CV_32F, 1, 0, dst=ix, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+    cv2.Scharr(a, cv2.CV_32F, 0, 1, dst=iy, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
     if not symmetric:
-        tensor_of(ix, iy)
+        tensor_of()
+    inverse_count = 1.0 / state_u.size
     for _ in range(iterations):
-        _median(state_u, median)
-        _median(state_v, median)
+        _median(state_u, median, work.quantised)
+        _median(state_v, median, work.quantised)
         if half:
             cv2.pyrUp(state_u, dst=u, dstsize=(cols, rows))
             cv2.pyrUp(state_v, dst=v, dstsize=(cols, rows))
-        np.add(grid_x, u, out=map_x)
-        np.add(grid_y, v, out=map_y)
-        cv2.remap(b, map_x, map_y, cv2.INTER_LINEAR, dst=warped, borderMode=cv2.BORDER_REPLICATE)
+        # I1(x + X): the flow itself is the map (relative to each pixel's own position)
+        cv2.remap(b, u, v, _WARP, dst=warped, borderMode=cv2.BORDER_REPLICATE)
         if symmetric:  # Scharr is linear: the mean's gradient is the sum's at half the scale
-            np.add(a, warped, out=residual)
-            cv2.Scharr(residual, cv2.CV_32F, 1, 0, dst=ix, scale=0.5 * _SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
-            cv2.Scharr(residual, cv2.CV_32F, 0, 1, dst=iy, scale=0.5 * _SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
-            tensor_of(ix, iy)
-        np.subtract(a, warped, out=residual)  # brightness constancy: I0(x) - I1(x + X)
+            np.add(a, warped, out=product)
+            cv2.Scharr(product, cv2.CV_32F, 1, 0, dst=ix, scale=0.5 * _SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+            cv2.Scharr(product, cv2.CV_32F, 0, 1, dst=iy, scale=0.5 * _SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+            tensor_of()
+        residual = np.subtract(a, warped, out=warped)  # brightness constancy: I0(x) - I1(x + X)
         np.multiply(ix, residual, out=product)
-        bx = window(product, sigma)
+        window(product, bx)
         np.multiply(iy, residual, out=product)
-        du, dv = solver.update(bx, window(product, sigma))
+        du, dv = solver.update(bx, window(product, by))
         state_u += du
         state_v += dv
-        if float(np.abs(du[::2, ::2]).mean() + np.abs(dv[::2, ::2]).mean()) < tolerance:  # mean |du| + |dv|, px
+        if (cv2.norm(du, cv2.NORM_L1) + cv2.norm(dv, cv2.NORM_L1)) * inverse_count < tolerance:  # mean |du| + |dv|
             break
     if half:  # the last update, onto the level's grid (pyrUp weights are positive and sum to one)
         cv2.pyrUp(state_u, dst=u, dstsize=(cols, rows))
         cv2.pyrUp(state_v, dst=v, dstsize=(cols, rows))
-    confidence = _min_eigenvalue(*solver.tensor)
+    if not confidence:
+        return None
+    eigenvalue = _min_eigenvalue(*solver.tensor)
     if half:
-        confidence = cv2.pyrUp(confidence, dstsize=(cols, rows))
-    return confidence
+        eigenvalue = cv2.pyrUp(eigenvalue, dstsize=(cols, rows))
+    return eigenvalue
 
 
 def lucas_kanade_pair(
@@ -406,36 +515,55 @@ def lucas_kanade_pair(
         raise InputError("lucas_kanade_pair: levels and iterations must be >= 1, sigma > 0, finest_level >= 0")
     count = _level_count(i0.shape, levels + finest_level)
     finest = min(finest_level, count - 1)
-    pyramid = [(i0, i1)]
+    sigma = sigma / 2**finest
+    shapes = [i0.shape]
     for _ in range(count - 1):
+        shapes.append(((shapes[-1][0] + 1) // 2, (shapes[-1][1] + 1) // 2))
+    works = [_level_work(rows, cols, sigma) for rows, cols in shapes[finest:]]
+    works = [None] * finest + works  # levels finer than the finest computed one need no buffers
+    pyramid = [(i0, i1)]
+    for level in range(1, count):
         a, b = pyramid[-1]
-        pyramid.append((cv2.pyrDown(a), cv2.pyrDown(b)))
-    coarse_shape = pyramid[-1][0].shape
+        if works[level] is None:
+            pyramid.append((cv2.pyrDown(a), cv2.pyrDown(b)))
+        else:
+            pyramid.append((cv2.pyrDown(a, dst=works[level].a), cv2.pyrDown(b, dst=works[level].b)))
+    coarsest = works[count - 1]
     if init is None:
-        u = np.zeros(coarse_shape, np.float32)
-        v = np.zeros(coarse_shape, np.float32)
+        coarsest.u.fill(0.0)
+        coarsest.v.fill(0.0)
     else:
         init = np.asarray(init, np.float32)
         if init.shape != i0.shape + (2,):
             raise InputError(f"lucas_kanade_pair: init must be {i0.shape + (2,)}, got {init.shape}")
-        start = _resize_flow(np.nan_to_num(init), coarse_shape)
-        u, v = np.ascontiguousarray(start[..., 0]), np.ascontiguousarray(start[..., 1])
+        start = _resize_flow(np.nan_to_num(init), shapes[-1])
+        np.copyto(coarsest.u, start[..., 0])
+        np.copyto(coarsest.v, start[..., 1])
     step = np.float32(max_step)
-    sigma = sigma / 2**finest
+    u = v = None
     for level in range(count - 1, finest - 1, -1):
         a, b = pyramid[level]
+        work = works[level]
         coarser = None
-        if u.shape != a.shape:
+        if u is not None:
             coarser = (u, v)
-            u, v = _upsample(u, a.shape), _upsample(v, a.shape)
+            if not (work.half and u.shape == work.state[0].shape):  # else the level starts from the coarser grid
+                cv2.pyrUp(u, dst=work.u, dstsize=(a.shape[1], a.shape[0]))
+                cv2.pyrUp(v, dst=work.v, dstsize=(a.shape[1], a.shape[0]))
+                work.u *= np.float32(2.0)
+                work.v *= np.float32(2.0)
         confidence = _refine_level(
-            a, b, u, v, sigma, iterations if level == finest else coarse_iterations,
-            _DampedSolver(regularization, step), tolerance, symmetric, coarser,
+            a, b, work, sigma, iterations if level == finest else coarse_iterations,
+            _DampedSolver(regularization, step, work.solver), tolerance, symmetric, coarser,
+            confidence=level == finest,
         )
+        u, v = work.u, work.v
     flow = cv2.merge([u, v])
     if finest > 0:
         flow = _resize_flow(flow, i0.shape)
         # (grey/px)^2 of the reduced level -> of the full grid: gradients shrink by 2 per level
         confidence = cv2.resize(confidence, i0.shape[::-1], interpolation=cv2.INTER_LINEAR) * np.float32(0.25**finest)
-    confidence[confidence < min_eigenvalue] = 0.0
+    # exactly 0 below min_eigenvalue: TOZERO keeps values above the largest float32 under it
+    below = float(np.nextafter(np.float32(min_eigenvalue), np.float32(-np.inf)))
+    cv2.threshold(confidence, below, 0.0, cv2.THRESH_TOZERO, dst=confidence)
     return flow, confidence

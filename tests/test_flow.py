@@ -130,3 +130,22 @@ def test_lk_follows_a_smooth_non_uniform_flow_at_least_as_well_as_scikit_image_i
     ours, theirs = endpoint_error(flow, truth, inner), endpoint_error(np.dstack([iu, iv]), truth, inner)
     assert ours < 0.1
     assert ours <= theirs * 1.05, (ours, theirs)
+
+
+def test_lk_reused_buffers_leave_no_trace_between_pairs(rng):
+    """The per-thread buffers: a pair's answer does not depend on the pairs before it, nor change after."""
+    from palpate.perception.flow_lk import lucas_kanade_pair
+
+    image, other = _texture(rng), _texture(rng)
+    first = lucas_kanade_pair(image, _shift(image, 0.6, -0.4), sigma=4.0)
+    kept = (first[0].copy(), first[1].copy())
+    lucas_kanade_pair(other, _shift(other, -2.0, 1.5), sigma=4.0)  # the same shapes: the same buffers
+    again = lucas_kanade_pair(image, _shift(image, 0.6, -0.4), sigma=4.0)
+    np.testing.assert_array_equal(first[0], kept[0])  # the returned arrays are the caller's own
+    np.testing.assert_array_equal(first[1], kept[1])
+    np.testing.assert_array_equal(again[0], kept[0])
+    np.testing.assert_array_equal(again[1], kept[1])
+    truth = np.broadcast_to(np.array([0.6, -0.4], np.float32), (96, 128, 2))
+    inner = np.zeros((96, 128), bool)
+    inner[16:-16, 16:-16] = True
+    assert endpoint_error(again[0], truth, inner) < 0.1

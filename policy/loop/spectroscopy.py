@@ -73,7 +73,7 @@ from palpate.policy.loop.rig import DamageSettings, SpectroscopySettings, Window
 from palpate.policy.loop.window import WindowRecorder, WindowRecording
 from palpate.sensing.base import FrameSource
 
-__all__ = ["SpectroscopyStep", "SpectroscopyPhase", "run_spectroscopy", "median_loss_tangent", "SKIP_CYCLES",
+__all__ = ["SpectroscopyStep", "SpectroscopyPhase", "median_loss_tangent", "SKIP_CYCLES",
            "MIN_STEP_AMPLITUDE_MM"]
 
 _log = logging.getLogger(__name__)
@@ -416,35 +416,3 @@ class SpectroscopyPhase:
             return point
         return dataclasses.replace(point, strain_ratio=complex(ratio), strain_lag_rad=float(lag))
 
-
-def run_spectroscopy(
-    actuator: GuardedActuator,
-    camera: FrameSource,
-    clock: Clock,
-    contact: Contact,
-    settings: SpectroscopySettings,
-    damage: DamageSettings,
-    *,
-    window_amplitude_mm: float,
-    ceiling_mm: Callable[[float], float] | None = None,
-    stop_requested: Callable[[], bool] = lambda: False,
-    on_step: Callable[[SpectroscopyStep], None] | None = None,
-    axis_xy: tuple[float, float] | None = None,
-) -> FrequencyResponse:
-    """Run the spectroscopy phase (see :class:`SpectroscopyPhase`); returns the frequency response.
-
-    ``ceiling_mm`` defaults to :func:`~palpate.policy.loop.probe.amplitude_ceiling`
-    with the actuator's limits, the contact opening and the camera's rate.
-    """
-    if ceiling_mm is None:
-        from palpate.policy.loop.probe import amplitude_ceiling  # the probe imports this module
-
-        fps = float(camera.fps)
-
-        def ceiling_mm(period_s: float) -> float:
-            return amplitude_ceiling(actuator.limits, contact.opening_mm, period_s, fps)
-
-    phase = SpectroscopyPhase(actuator, camera, clock, contact, settings, damage,
-                              window_amplitude_mm=window_amplitude_mm, ceiling_mm=ceiling_mm,
-                              stop_requested=stop_requested, on_step=on_step, axis_xy=axis_xy)
-    return phase.run()

@@ -415,4 +415,3 @@ class SpectroscopyPhase:
             _log.warning("spectroscopy step %d: no visible strain: %s", step.index, exc)
             return point
         return dataclasses.replace(point, strain_ratio=complex(ratio), strain_lag_rad=float(lag))
-

@@ -9,6 +9,11 @@ container rate that is missing, not positive, not finite or above
 such as 1000 or 90000) is refused unless the rate is given.  A file that
 yields fewer frames than its container lists (truncated, damaged) is a
 logged warning with both counts, or an error with ``strict``.
+
+An 8-bit grey stream (the FFV1 files :mod:`palpate.sensing.video_writer`
+writes) is decoded as grey: OpenCV hands over its plane without expanding
+it to three BGR channels, and :func:`read_video` casts each frame once into
+one preallocated ``(n, rows, cols)`` float32 array.
 """
 
 from __future__ import annotations
@@ -23,12 +28,19 @@ import numpy as np
 from palpate.sensing.base import Frame
 from palpate.sensing.errors import SourceError, VideoFileError
 
-__all__ = ["MAX_CONTAINER_FPS", "read_video", "VideoFileSource", "to_grey_float"]
+__all__ = ["GREY8_PIXEL_FORMAT", "MAX_CONTAINER_FPS", "read_video", "VideoFileSource", "to_grey_float"]
 
 log = logging.getLogger(__name__)
 
 #: highest container frame rate taken as a frame rate, Hz (above it, it is a time base)
 MAX_CONTAINER_FPS = 1000.0
+#: codec pixel format (a fourcc) of 8-bit grey streams: OpenCV gives these as (rows, cols) uint8 when not asked to
+#: convert to BGR, which saves the grey -> BGR expansion and the three-channel check of every frame (other formats,
+#: e.g. I420, would come as their first plane alone, so they stay converted)
+GREY8_PIXEL_FORMAT = "Y800"
+#: most bytes preallocated for frames from the container's count before they are decoded (the count is an
+#: estimate; beyond this the array grows as frames come, so an absurd count cannot reserve absurd memory)
+MAX_PREALLOCATED_BYTES = 2 << 30
 _Y4M_MAGIC = b"YUV4MPEG2 "
 
 
@@ -68,6 +80,14 @@ def _container_fps(capture: cv2.VideoCapture, path: Path) -> tuple[float | None,
     if rate > MAX_CONTAINER_FPS:
         return None, f"it reports {rate:g} fps, above {MAX_CONTAINER_FPS:g} (a time base, not a frame rate)"
     return rate, f"{rate:g} Hz"
+
+
+def _decodes_grey8(capture: cv2.VideoCapture) -> bool:
+    """Whether the stream is 8-bit grey; if so, ``capture`` is set to hand over its plane unconverted."""
+    code = int(capture.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT) or 0)
+    if not 0 < code < 1 << 32 or code.to_bytes(4, "little") != GREY8_PIXEL_FORMAT.encode("ascii"):
+        return False
+    return bool(capture.set(cv2.CAP_PROP_CONVERT_RGB, 0))
 
 
 def to_grey_float(image: np.ndarray, *, source: str = "video") -> tuple[np.ndarray, list[str]]:
@@ -112,6 +132,8 @@ class VideoFileSource:
     ----------
     frame_count : int or None
         Frames the container lists, once open (None when it does not say).
+    grey_stream : bool
+        Whether the stream is 8-bit grey, decoded without a BGR conversion (once open).
     """
 
     def __init__(self, path: str | Path, *, fps: float | None = None) -> None:
@@ -119,7 +141,9 @@ class VideoFileSource:
         self._fps_override = fps
         self.fps = float(fps) if fps is not None else math.nan
         self.frame_count: int | None = None
+        self.grey_stream = False
         self._capture: cv2.VideoCapture | None = None
+        self._buffer: np.ndarray | None = None  # a grey stream's frames are decoded into it, one after another
         self._index = 0
         self._noted: set[str] = set()
 
@@ -150,29 +174,60 @@ class VideoFileSource:
                                  "give the frame rate (--fps)")
         else:
             self.fps = container_fps
+        self.grey_stream = _decodes_grey8(capture)
         self._capture = capture
+        self._buffer = None
         self._index = 0
 
     def read(self) -> Frame:
         """The next frame; EOFError at the end, SourceError when not open."""
+        image = self.read_grey()
+        grey = self.to_grey(image)  # a new float32 array: a grey stream's buffer is reused
+        index = self._index - 1
+        return Frame(index=index, t=index / self.fps, image=grey)
+
+    def read_grey(self) -> np.ndarray:
+        """The next image as decoded, before :func:`to_grey_float`.
+
+        Returns
+        -------
+        ndarray, shape (rows, cols) uint8 for a grey stream, else as OpenCV decodes it
+            A grey stream's image is a buffer the next call overwrites: copy
+            what is kept.
+
+        Raises
+        ------
+        EOFError
+            At the end of the video.
+        SourceError
+            When not open.
+        """
         if self._capture is None:
             raise SourceError(f"{self.path}: read() before open()")
-        ok, image = self._capture.read()
+        if self.grey_stream:
+            ok, image = self._capture.read(self._buffer)
+            self._buffer = image if ok and image is not None and image.dtype == np.uint8 else None
+        else:
+            ok, image = self._capture.read()
         if not ok or image is None:
             raise EOFError(f"{self.path}: end of video after {self._index} frames")
+        self._index += 1
+        return image
+
+    def to_grey(self, image: np.ndarray) -> np.ndarray:
+        """:func:`to_grey_float` of an image :meth:`read_grey` gave, each kind of conversion logged once per file."""
         grey, notes = to_grey_float(image, source=str(self.path))
         for note in notes:
             if note not in self._noted:
                 self._noted.add(note)
                 log.warning("%s: %s", self.path, note)
-        frame = Frame(index=self._index, t=self._index / self.fps, image=grey)
-        self._index += 1
-        return frame
+        return grey
 
     def close(self) -> None:
         if self._capture is not None:
             self._capture.release()
             self._capture = None
+            self._buffer = None
 
     def __enter__(self) -> VideoFileSource:
         self.open()
@@ -225,26 +280,60 @@ def read_video(
     """
     if not 0 < scale <= 1:
         raise VideoFileError(f"{path}: scale must be in (0, 1], got {scale}")
-    frames = []
     with VideoFileSource(path, fps=fps) as source:
-        while max_frames is None or len(frames) < max_frames:
-            try:
-                image = source.read().image
-            except EOFError:
-                break
-            if scale != 1.0:
-                size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
-                image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-            frames.append(image)
+        video = _decode_all(source, max_frames, scale)
         rate = source.fps
         listed = source.frame_count
-    if not frames:
+    if video is None:
         raise VideoFileError(f"{path}: the video has no frames")
     wanted = listed if max_frames is None or listed is None else min(listed, max_frames)
-    if wanted is not None and len(frames) < wanted:
-        message = (f"{path}: read {len(frames)} of the {listed} frames the container lists "
+    if wanted is not None and len(video) < wanted:
+        message = (f"{path}: read {len(video)} of the {listed} frames the container lists "
                    "(truncated or damaged file?)")
         if strict:
             raise VideoFileError(message)
         log.warning("%s", message)
-    return np.stack(frames), rate
+    return video, rate
+
+
+def _decode_all(source: VideoFileSource, max_frames: int | None, scale: float) -> np.ndarray | None:
+    """Every frame of an open ``source`` (at most ``max_frames``) in one float32 array; None when it has none.
+
+    The array is allocated once for the frames the container lists (each
+    frame is cast into it, the one conversion) and doubled when the file
+    holds more.
+    """
+    video: np.ndarray | None = None
+    count = 0
+    while max_frames is None or count < max_frames:
+        try:
+            image = source.read_grey()
+        except EOFError:
+            break
+        if not source.grey_stream:
+            image = source.to_grey(image)
+        if scale != 1.0:
+            size = (max(1, round(image.shape[1] * scale)), max(1, round(image.shape[0] * scale)))
+            image = cv2.resize(image.astype(np.float32, copy=False), size, interpolation=cv2.INTER_AREA)
+        if video is None:
+            video = np.empty((_initial_capacity(source.frame_count, max_frames, image.shape), *image.shape),
+                             np.float32)
+        elif image.shape != video.shape[1:]:
+            raise VideoFileError(f"{source.path}: frame {count} is {image.shape[1]}x{image.shape[0]} px, "
+                                 f"the first was {video.shape[2]}x{video.shape[1]}")
+        if count == len(video):
+            grown = np.empty((2 * count, *video.shape[1:]), np.float32)
+            grown[:count] = video
+            video = grown
+        video[count] = image
+        count += 1
+    return None if video is None else video[:count]
+
+
+def _initial_capacity(listed: int | None, max_frames: int | None, shape: tuple[int, ...]) -> int:
+    """Frames to allocate before decoding: what the container lists (at most ``max_frames``), within a budget."""
+    wanted = listed if listed is not None else 1
+    if max_frames is not None:
+        wanted = min(wanted, max_frames) if listed is not None else max_frames
+    budget = max(1, MAX_PREALLOCATED_BYTES // (4 * int(np.prod(shape))))
+    return max(1, min(wanted, budget))

@@ -182,12 +182,12 @@ def test_bad_rois_are_refused(squeeze_video, capsys, roi, message):
 
 def test_analyze_out_must_be_a_writable_folder_before_anything_is_computed(squeeze_video, tmp_path, capsys,
                                                                             monkeypatch):
-    import palpate.policy.cli.cmd_analyze as cmd_analyze
+    import palpate.sensing.video_file as video_file
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("analysed before the output was checked")
 
-    monkeypatch.setattr(cmd_analyze, "read_video", must_not_run)
+    monkeypatch.setattr(video_file, "read_video", must_not_run)  # what cmd_analyze imports when it reads
     existing_file = tmp_path / "figures.png"
     existing_file.write_text("not a folder")
     for out, message in ((existing_file, "exists and is not a folder"),

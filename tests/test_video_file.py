@@ -83,3 +83,51 @@ def test_an_implausible_container_rate_is_refused_unless_fps_is_given(tmp_path):
     assert video.shape == (8, 24, 32) and fps == 120.0
     with VideoFileSource(path, fps=120.0) as source:
         assert source.frame_count == 8
+
+
+def _grey_clip(rng, n=5, rows=16, cols=256):
+    """Grey frames covering every level 0..255 (a ramp per row) plus noise, as uint8 (n, rows, cols)."""
+    ramp = np.tile(np.arange(256, dtype=np.uint8)[:cols], (rows, 1))
+    return np.stack([np.where(rng.random((rows, cols)) < 0.3, rng.integers(0, 256, (rows, cols)), ramp)
+                     for _ in range(n)]).astype(np.uint8)
+
+
+def test_a_grey_ffv1_file_is_decoded_as_grey_bit_exactly_into_one_float32_array(tmp_path, rng):
+    from palpate.sensing.video_writer import write_video
+
+    frames = _grey_clip(rng)
+    path = write_video(tmp_path / "grey.mkv", frames, 30.0)
+    video, fps = read_video(path)
+    assert video.dtype == np.float32 and video.shape == frames.shape and video.flags.c_contiguous
+    np.testing.assert_array_equal(video, frames.astype(np.float32))  # the full 0..255 range, no range change
+    assert fps == pytest.approx(30.0)
+    with VideoFileSource(path) as source:
+        assert source.grey_stream
+        first, second = source.read(), source.read()
+    assert first.image is not second.image  # the decode buffer is reused; the frames handed out are copies
+    np.testing.assert_array_equal(first.image, frames[0])
+    np.testing.assert_array_equal(second.image, frames[1])
+
+
+def test_a_colour_file_is_not_taken_for_a_grey_stream(tmp_path):
+    path = tmp_path / "c.mkv"
+    _write(path, [np.full((24, 32, 3), (0, 0, 255), np.uint8)] * 3)
+    with VideoFileSource(path) as source:
+        assert not source.grey_stream
+        assert source.read().image[0, 0] == pytest.approx(cv2.cvtColor(np.full((1, 1, 3), (0, 0, 255), np.uint8),
+                                                                        cv2.COLOR_BGR2GRAY)[0, 0], abs=1.5)
+
+
+def test_frames_beyond_the_preallocated_ones_grow_the_array_and_are_all_kept(tmp_path, rng, monkeypatch):
+    import palpate.sensing.video_file as video_file
+    from palpate.sensing.video_writer import write_video
+
+    frames = _grey_clip(rng, n=7)
+    path = write_video(tmp_path / "grey.mkv", frames, 30.0)
+    monkeypatch.setattr(video_file, "MAX_PREALLOCATED_BYTES", 1)  # room for one frame: the rest must grow it
+    video, _ = read_video(path)
+    np.testing.assert_array_equal(video, frames.astype(np.float32))
+    video, _ = read_video(path, max_frames=3, scale=0.5)
+    assert video.shape == (3, 8, 128)
+    np.testing.assert_allclose(video[2], cv2.resize(frames[2].astype(np.float32), (128, 8),
+                                                    interpolation=cv2.INTER_AREA), atol=1e-4)

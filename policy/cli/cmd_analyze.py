@@ -17,7 +17,11 @@ What is analysed (:func:`load_clip`):
   camera topic is imported first (``palpate rosbag import``).
 
 ``--period-frames`` or ``--frequency-hz`` override the metadata; without
-metadata one of them is required.  Everything the options say is checked before any work: the ROI (at least
+metadata one of them is required.  The analysis modules (numpy, OpenCV,
+SciPy) are imported when the command runs, not when its options are listed
+(``palpate analyze --help`` is quick).  With ``-v`` the time
+spent reading the frames and each stage of the analysis are logged (INFO).
+Everything the options say is checked before any work: the ROI (at least
 :data:`MIN_ROI_SIDE_PX` on a side, inside the frame), ``--center`` and
 ``--axis`` (finite; the axis not zero), and ``--out`` (a folder that is or
 can be made writable, not a file).  Values may be negative without ``=``
@@ -32,23 +36,18 @@ import json
 import math
 import logging
 import os
-from pathlib import Path
-
+import time
 from dataclasses import dataclass
-
-import numpy as np
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from palpate.errors import UserError
-from palpate.perception.matched_filter import FilterPreset
-from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings, analyze_video
-from palpate.config import load_config
-from palpate.policy.loop.records import RECORDS_FILE, read_run
-from palpate.policy.loop.recording import read_window
-from palpate.sensing.clip_meta import CODED_WAVEFORMS, ClipMeta, find_clip_meta, meta_path_for
-from palpate.sensing.video_file import read_video
 
-HELP = ("analyse a video of a periodic squeeze (or a probe run's window, or a ROS bag's camera topic): nu, "
-        "normalized flow statistics, energy E, SNR")
+if TYPE_CHECKING:  # imported where used: they pull in numpy, OpenCV and SciPy
+    import numpy as np
+
+    from palpate.perception.pipeline import AnalysisSettings
+    from palpate.sensing.clip_meta import ClipMeta
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +144,8 @@ class LoadedClip:
 
 def _run_window_file(run_dir: Path) -> str:
     """The record's file of a run's last accepted window, else of its last window with frames."""
+    from palpate.policy.loop.records import read_run
+
     run = read_run(run_dir)
     windows = [e for e in run.of("window") if e.get("file") and e.get("frames", 1)]
     if not windows:
@@ -155,6 +156,9 @@ def _run_window_file(run_dir: Path) -> str:
 
 def _legacy_window_meta(run_dir: Path, file_name: str, fps: float) -> ClipMeta | None:
     """Period and gain of an old run's ``.npz`` window, from its record."""
+    from palpate.policy.loop.records import read_run
+    from palpate.sensing.clip_meta import ClipMeta
+
     for event in read_run(run_dir).events:
         if event.get("file") == file_name and event.get("period_s"):
             last = (event.get("trials") or [{}])[-1]
@@ -185,6 +189,10 @@ def load_clip(path: str | Path, *, fps: float | None = None, max_frames: int | N
     UserError
         Missing or unreadable input (one line saying what and where).
     """
+    from palpate.policy.loop.records import RECORDS_FILE
+    from palpate.sensing.clip_meta import find_clip_meta
+    from palpate.sensing.video_file import read_video
+
     path = Path(path)
     run_dir, file_name = None, None
     if path.is_dir() and (path / RECORDS_FILE).is_file():
@@ -192,6 +200,8 @@ def load_clip(path: str | Path, *, fps: float | None = None, max_frames: int | N
     elif (path.parent / RECORDS_FILE).is_file() and path.suffix.lower() in (".mkv", ".yaml", ".npz", ".csv"):
         run_dir, file_name = path.parent, path.name
     if run_dir is not None:
+        from palpate.policy.loop.recording import read_window
+
         rec = read_window(run_dir, file_name)
         if rec.frames.shape[0] == 0:
             raise UserError(f"{run_dir / file_name}: this phase has no frames (a trace only)")
@@ -227,6 +237,8 @@ def stimulus_period(clip: LoadedClip, *, period_frames: float | None = None,
     UserError
         When neither gives one (saying what to give).
     """
+    from palpate.sensing.clip_meta import meta_path_for
+
     if frequency_hz is not None:
         if not frequency_hz > 0:
             raise UserError(f"--frequency-hz must be > 0, got {frequency_hz}")
@@ -293,23 +305,18 @@ def run(args: argparse.Namespace) -> int:
         check_out_folder(args.out)
     if args.max_frames is not None and args.max_frames < 1:
         raise UserError(f"--max-frames must be >= 1, got {args.max_frames}")
-    settings = load_config(args.config, AnalysisSettings) if args.config else DEFAULT_ANALYSIS
-    if args.filter_config:
-        settings = dataclasses.replace(settings, filter=load_config(args.filter_config, FilterPreset).filter)
-    if args.flow:
-        settings = dataclasses.replace(settings, flow=args.flow)
-    if args.estimator:
-        settings = dataclasses.replace(settings, estimator=args.estimator)
-    if args.clahe:
-        settings = dataclasses.replace(settings, clahe=True)
-    if args.analysis_scale is not None:
-        settings = dataclasses.replace(settings, analysis_scale=args.analysis_scale)  # ConfigError out of (0, 1]
     if args.stimulus_phase is not None and not math.isfinite(args.stimulus_phase):
         raise UserError(f"--stimulus-phase must be a finite number of rad, got {args.stimulus_phase}")
-    if args.topic is not None:
-        clip = _import_bag(args)
-    else:
+    settings = _settings(args)
+    if args.topic is None:
+        start = time.perf_counter()
         clip = load_clip(args.video, fps=args.fps, max_frames=args.max_frames, strict=args.strict)
+        log.info("read %s: %d frames of %dx%d px in %.2f s", clip.source, clip.video.shape[0], clip.video.shape[2],
+                 clip.video.shape[1], time.perf_counter() - start)
+    else:
+        clip = _import_bag(args)
+    from palpate.perception.pipeline import analyze_video
+
     video, fps = clip.video, clip.fps
     if args.roi is not None:
         check_roi_in_frame(args.roi, video.shape[1:], args.video)
@@ -324,6 +331,7 @@ def run(args: argparse.Namespace) -> int:
         video, period, settings, gain=gain, center_xy=args.center, axis_xy=args.axis, roi=args.roi,
         stimulus_phase_rad=phase,
     )
+    log.info("analysis stages, s: %s", " ".join(f"{stage}={seconds:.2f}" for stage, seconds in result.timings.items()))
     summary = result.summary()  # in px of the file, whatever the analysis scale
     summary.update(video=str(args.video), fps=fps)
     if clip.meta_path is not None:
@@ -350,8 +358,30 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _settings(args: argparse.Namespace) -> AnalysisSettings:
+    """The analysis settings: ``--config`` (else the loop's preset) with the options that change them."""
+    from palpate.config import load_config
+    from palpate.perception.matched_filter import FilterPreset
+    from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings
+
+    settings = load_config(args.config, AnalysisSettings) if args.config else DEFAULT_ANALYSIS
+    if args.filter_config:
+        settings = dataclasses.replace(settings, filter=load_config(args.filter_config, FilterPreset).filter)
+    if args.flow:
+        settings = dataclasses.replace(settings, flow=args.flow)
+    if args.estimator:
+        settings = dataclasses.replace(settings, estimator=args.estimator)
+    if args.clahe:
+        settings = dataclasses.replace(settings, clahe=True)
+    if args.analysis_scale is not None:
+        settings = dataclasses.replace(settings, analysis_scale=args.analysis_scale)  # ConfigError out of (0, 1]
+    return settings
+
+
 def _is_coded(clip: LoadedClip) -> bool:
     """Whether the clip's metadata names a coded stimulus (a multi-sine or m-sequence window of a probe)."""
+    from palpate.sensing.clip_meta import CODED_WAVEFORMS
+
     return clip.meta is not None and clip.meta.stimulus.waveform in CODED_WAVEFORMS
 
 
@@ -367,6 +397,7 @@ def _coded_window_summary(args: argparse.Namespace, clip: LoadedClip, settings: 
     if clip.meta_path is None or not clip.meta_path.with_suffix(".trace.csv").is_file():
         raise UserError(f"{args.video}: a coded window needs its trace (the achieved squeeze) beside it, "
                         f"{clip.meta_path.with_suffix('.trace.csv') if clip.meta_path else 'a probe window'}")
+    from palpate.policy.loop.recording import read_window
     from palpate.policy.loop.window import analyze_window, recording_of_phase
 
     phase = read_window(clip.meta_path.parent, clip.meta_path.name)
@@ -386,6 +417,8 @@ def _print_summary(summary: dict, as_json: bool) -> int:
 
 def _spectroscopy(path: Path) -> dict | None:
     """The ``spectroscopy`` record of a run folder (None: not a run folder, or no spectroscopy phase)."""
+    from palpate.policy.loop.records import RECORDS_FILE, read_run
+
     path = Path(path)
     if not (path.is_dir() and (path / RECORDS_FILE).is_file()):
         return None
@@ -397,6 +430,7 @@ def _spectroscopy(path: Path) -> dict | None:
 def _print_frequency_table(run_dir: Path, record: dict) -> None:
     """The run's frequency response, one line per frequency (with the simulated object's truth when known)."""
     from palpate.policy.cli.report_run import frequency_rows, frequency_truth
+    from palpate.policy.loop.records import read_run
 
     truth = frequency_truth(read_run(run_dir), record)
     header, rows = frequency_rows(record, truth)

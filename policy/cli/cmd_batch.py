@@ -19,12 +19,9 @@ from collections.abc import Iterator
 from typing import TextIO
 
 from palpate.errors import UserError
-from palpate.policy.trials.batch import BatchInterrupted, run_batch
 
 #: exit code of an operator stop (palpate.policy.loop.status.Status.OPERATOR_STOP)
 EXIT_OPERATOR_STOP = 130
-
-HELP = "analyse every trial of a dataset into one table of statistics with labels"
 
 
 class ProgressBar:
@@ -129,6 +126,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from palpate.perception.pipeline import DEFAULT_ANALYSIS, AnalysisSettings
     from palpate.config import load_config
+    from palpate.policy.trials.batch import BatchInterrupted, run_batch
 
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be >= 1, got {args.workers}")

@@ -35,9 +35,7 @@ from palpate.policy.cli.output import say
 from palpate.policy.loop.calibration import CALIBRATION_SPEED_MM_S, DEFAULT_POINTS, Question, run_calibration
 from palpate.policy.loop.shutdown import StopRequest, graded_stop
 
-HELP = "calibrate a Dynamixel rig: jaw stops, a monotone tick->mm map, effort in N; writes a calibrated rig file"
-
-__all__ = ["HELP", "StdinReader", "add_arguments", "run"]
+__all__ = ["StdinReader", "add_arguments", "run"]
 
 #: s between two looks at the operator stop while waiting for input
 POLL_S = 0.1

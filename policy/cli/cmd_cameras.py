@@ -51,10 +51,8 @@ from palpate.sensing.camera_list import CameraMode, VideoDevice, list_video_devi
 from palpate.sensing.errors import CameraError, SourceError
 from palpate.sensing.flicker import MIN_FRAMES, FlickerReport, fill_dropped, flicker_advice, measure_flicker
 
-__all__ = ["HELP", "VIRTUAL_DEVICES", "PreviewResult", "virtual_camera_settings", "list_cameras", "preview",
+__all__ = ["VIRTUAL_DEVICES", "PreviewResult", "virtual_camera_settings", "list_cameras", "preview",
            "add_arguments", "run"]
-
-HELP = "list cameras and their modes; --preview one: save a frame, measure its frame rate and mains flicker"
 
 _log = logging.getLogger(__name__)
 

@@ -19,8 +19,6 @@ from palpate.sensing.clip_meta import find_clip_meta, meta_path_for
 from palpate.policy.loop.records import RECORDS_FILE
 from palpate.sensing.video_file import read_video
 
-HELP = "classify a video, a trial folder or a probe run with a trained model (class, probabilities, fill)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="a video file, a trial folder (video + its metadata or labels.yaml) or a "

@@ -25,9 +25,7 @@ from palpate.policy.cli.arguments import rig_file
 from palpate.policy.loop.rig import RigConfig, load_rig_config
 from palpate.policy.loop.shipped_rigs import rig_path, shipped_rig_names
 
-__all__ = ["HELP", "show_config", "copy_rig", "unit_of", "config_rows"]
-
-HELP = "show a rig's validated settings with their units, or copy a shipped rig to edit"
+__all__ = ["show_config", "copy_rig", "unit_of", "config_rows"]
 
 #: unit of a setting by the end of its name (longest first: "_mm_s" before "_s"); the names follow DESIGN.md
 _SUFFIX_UNITS = (

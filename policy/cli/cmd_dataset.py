@@ -20,8 +20,6 @@ from palpate.policy.trials.dataset import (
 from palpate.policy.cli.arguments import parse_size
 from palpate.policy.cli.cmd_batch import ProgressBar
 
-HELP = "generate a simulated dataset of squeeze videos with labels, or check one on disk"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")

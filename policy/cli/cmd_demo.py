@@ -28,8 +28,6 @@ from palpate.policy.loop.records import RunWriter
 from palpate.policy.loop.rig import build_rig, load_rig_config
 from palpate.policy.loop.status import Status
 
-HELP = "run the embedded default: probe a soft, a rigid and a fragile object on the mock rig"
-
 DEMO_OBJECTS = ("F1", "RIGID", "C1")
 CONCLUSIONS = (Status.ENOUGH, Status.RIGID, Status.FRAGILE)
 

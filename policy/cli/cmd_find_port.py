@@ -21,8 +21,6 @@ from palpate.actuators.base import ActuatorError, CommunicationError
 from palpate.actuators.dynamixel_config import SDK_BAUD_RATES
 from palpate.actuators.dynamixel_tables import model_name
 
-HELP = "list serial ports and the Dynamixel servos answering on them (scans baud rates)"
-
 #: Dynamixel Baud Rate register settings the SDK can open, most common first
 DEFAULT_BAUDS = (57600, 1_000_000, 115200, 2_000_000, 3_000_000, 4_000_000, 9600)
 

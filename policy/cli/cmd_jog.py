@@ -32,9 +32,7 @@ from palpate.policy.loop.rig import load_rig_config
 from palpate.policy.loop.shipped_rigs import rig_path
 from palpate.policy.loop.shutdown import StopRequest, graded_stop
 
-HELP = "jog the gripper open and closed in small steps from the keyboard (o/c or +/-, [ ] step, q quit)"
-
-__all__ = ["HELP", "JOG_KEYS", "JogStep", "JogResult", "run_jog", "add_arguments", "run"]
+__all__ = ["JOG_KEYS", "JogStep", "JogResult", "run_jog", "add_arguments", "run"]
 
 #: key -> direction (+1 opens, -1 closes)
 JOG_KEYS = {"o": 1, "+": 1, "=": 1, "c": -1, "-": -1}

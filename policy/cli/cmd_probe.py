@@ -59,8 +59,6 @@ from palpate.policy.loop.rig import (
 )
 
 
-HELP = "probe an object: contact, gentle-first squeeze windows, statistics and a grasp decision"
-
 _log = logging.getLogger(__name__)
 
 

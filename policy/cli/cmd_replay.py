@@ -19,8 +19,6 @@ from pathlib import Path
 
 from palpate.jsonable import to_json, to_plain
 
-HELP = "re-analyse a recorded run's windows with other analysis settings (--set flow=dis, gain=20, ...)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", type=Path, metavar="RUN", help="a run folder (records.jsonl)")

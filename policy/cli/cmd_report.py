@@ -18,8 +18,6 @@ from pathlib import Path
 
 from palpate.errors import UserError
 
-HELP = "write one self-contained HTML page of a probe run or a squeeze clip (figures, Figs 5-9, magnified clip)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", type=Path, metavar="RUN|CLIP",

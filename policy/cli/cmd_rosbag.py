@@ -8,8 +8,6 @@ from pathlib import Path
 from palpate.policy.trials.rosbag import DEFAULT_TOPIC, DEFAULT_TRACE_TOPIC, STORAGES, export_bag, import_bag
 from palpate.sensing.clip_meta import meta_path_for
 
-HELP = "export a run or clip to a ROS bag, or import a bag's camera topic as a clip with metadata"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")

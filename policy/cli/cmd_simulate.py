@@ -42,8 +42,6 @@ from palpate.jsonable import to_plain
 from palpate.sensing.clip_meta import ClipLabels, ClipMeta, ClipStimulus, meta_path_for, write_clip_meta
 from palpate.sensing.video_writer import LOSSLESS_FOURCC, verify_lossless, write_video
 
-HELP = "render a synthetic squeeze video with ground-truth flow, p, a, mask and nu"
-
 log = logging.getLogger(__name__)
 
 VIDEO_NAME = "video.mkv"

@@ -36,8 +36,6 @@ from palpate.policy.loop.schemas import run_program
 from palpate.policy.loop.shutdown import StopRequest, graded_stop
 from palpate.sensing.icub_grasp import GraspTrial, load_grasp_dataset
 
-HELP = "touch: iCub grasp classification, the tactile hole-finder demo, cooperative schemas on the mock rig"
-
 log = logging.getLogger(__name__)
 
 #: ``$PALPATE_DATA/icub_grasp``, else ``shared/data/icub_grasp`` beside the project folder (``../shared`` from it)

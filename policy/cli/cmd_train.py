@@ -40,8 +40,6 @@ from palpate.perception.features import (
 from palpate.policy.trials.batch import read_table
 from palpate.policy.cli.figures_training import nu_against_fill, pca_scatter
 
-HELP = "train the material classifier and fill regressors on a batch table; report and figures"
-
 #: kinds of the catalogue shown in the cups panel of Fig. 10
 _CUP_KINDS = ("cup", "can")
 #: fewest groups (trials, or videos of a single-trial class) a cross-validation holds out for its accuracy to be

@@ -44,8 +44,6 @@ from palpate.policy.cli.output import say
 from palpate.sensing.camera import CameraSource
 from palpate.sensing.video_file import VideoFileSource
 
-HELP = "live or replayed magnified video with the running E, SNR and nu (streaming lock-in)"
-
 log = logging.getLogger(__name__)
 
 #: statistics are drawn once the bank has seen this many cycles (the batch path's minimum clip, MIN_PERIODS)

@@ -1,7 +1,10 @@
 """The ``palpate`` command line: one subcommand per module ``cmd_*.py``.
 
-Each command module provides ``HELP`` (one line), ``add_arguments(parser)``
-and ``run(args) -> int``.  How an error ends a command follows its family
+:data:`COMMANDS` lists each command's module and its one-line help; the
+module provides ``add_arguments(parser)`` and ``run(args) -> int``.  Only
+the module of the command asked for is imported (:func:`requested_command`):
+``palpate --help`` imports none, so it needs neither numpy nor OpenCV, and
+``palpate analyze`` does not wait for the robot loop's modules.  How an error ends a command follows its family
 (:mod:`palpate.errors`): a :class:`~palpate.errors.UserError` (bad config or
 input) or an ``OSError`` about a file is one line on stderr and exit code 2;
 a :class:`~palpate.errors.DeviceError` (actuator, camera) one line and 3; an
@@ -28,7 +31,9 @@ import select
 import signal
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from types import ModuleType
+from typing import NamedTuple
 
 from palpate import __version__
 from palpate.errors import ISSUES_URL, DeviceError, OperatorStopError, UserError
@@ -42,44 +47,94 @@ EXIT_OPERATOR_STOP = Status.OPERATOR_STOP.exit_code
 #: exit code after the reader of standard output went away: 128 + SIGPIPE, what a shell reports for `yes | head`
 EXIT_BROKEN_PIPE = 128 + int(getattr(signal, "SIGPIPE", 13))
 
-#: subcommand name -> module (under palpate.policy.cli) implementing it
-COMMANDS = {
-    "demo": "cmd_demo",
-    "simulate": "cmd_simulate",
-    "analyze": "cmd_analyze",
-    "find-port": "cmd_find_port",
-    "probe": "cmd_probe",
-    "dataset": "cmd_dataset",
-    "batch": "cmd_batch",
-    "train": "cmd_train",
-    "classify": "cmd_classify",
-    "tactile": "cmd_tactile",
-    "view": "cmd_view",
-    "calibrate": "cmd_calibrate",
-    "jog": "cmd_jog",
-    "cameras": "cmd_cameras",
-    "config": "cmd_config",
-    "report": "cmd_report",
-    "replay": "cmd_replay",
-    "rosbag": "cmd_rosbag",
+
+class Command(NamedTuple):
+    """A subcommand: the module under ``palpate.policy.cli`` implementing it, and its one-line help."""
+
+    module: str
+    help: str
+
+
+#: subcommand name -> its module and help line (kept here so listing the commands imports none of them)
+COMMANDS: dict[str, Command] = {
+    "demo": Command("cmd_demo", "run the embedded default: probe a soft, a rigid and a fragile object on the mock rig"),
+    "simulate": Command("cmd_simulate", "render a synthetic squeeze video with ground-truth flow, p, a, mask and nu"),
+    "analyze": Command("cmd_analyze", "analyse a video of a periodic squeeze (or a probe run's window, or a ROS bag's "
+                       "camera topic): nu, normalized flow statistics, energy E, SNR"),
+    "find-port": Command("cmd_find_port",
+                         "list serial ports and the Dynamixel servos answering on them (scans baud rates)"),
+    "probe": Command("cmd_probe",
+                     "probe an object: contact, gentle-first squeeze windows, statistics and a grasp decision"),
+    "dataset": Command("cmd_dataset",
+                       "generate a simulated dataset of squeeze videos with labels, or check one on disk"),
+    "batch": Command("cmd_batch", "analyse every trial of a dataset into one table of statistics with labels"),
+    "train": Command("cmd_train", "train the material classifier and fill regressors on a batch table; "
+                     "report and figures"),
+    "classify": Command("cmd_classify", "classify a video, a trial folder or a probe run with a trained model "
+                        "(class, probabilities, fill)"),
+    "tactile": Command("cmd_tactile", "touch: iCub grasp classification, the tactile hole-finder demo, "
+                       "cooperative schemas on the mock rig"),
+    "view": Command("cmd_view", "live or replayed magnified video with the running E, SNR and nu (streaming lock-in)"),
+    "calibrate": Command("cmd_calibrate", "calibrate a Dynamixel rig: jaw stops, a monotone tick->mm map, effort "
+                         "in N; writes a calibrated rig file"),
+    "jog": Command("cmd_jog", "jog the gripper open and closed in small steps from the keyboard "
+                   "(o/c or +/-, [ ] step, q quit)"),
+    "cameras": Command("cmd_cameras", "list cameras and their modes; --preview one: save a frame, measure its "
+                       "frame rate and mains flicker"),
+    "config": Command("cmd_config", "show a rig's validated settings with their units, or copy a shipped rig to edit"),
+    "report": Command("cmd_report", "write one self-contained HTML page of a probe run or a squeeze clip "
+                      "(figures, Figs 5-9, magnified clip)"),
+    "replay": Command("cmd_replay", "re-analyse a recorded run's windows with other analysis settings "
+                      "(--set flow=dis, gain=20, ...)"),
+    "rosbag": Command("cmd_rosbag", "export a run or clip to a ROS bag, or import a bag's camera topic as a clip "
+                      "with metadata"),
 }
 
 
-def _load_commands() -> dict[str, object]:
-    return {name: importlib.import_module(f"palpate.policy.cli.{module}") for name, module in COMMANDS.items()}
+def command_module(name: str) -> ModuleType:
+    """The module implementing the subcommand ``name`` (imported now if it was not)."""
+    return importlib.import_module(f"palpate.policy.cli.{COMMANDS[name].module}")
 
 
-def build_parser() -> tuple[argparse.ArgumentParser, dict[str, object]]:
-    """The argument parser and the command modules it dispatches to."""
+def requested_command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` asks for: its first word that is not an option; None when that is no command.
+
+    The options before the command (``--debug``, ``-v``, ``--version``,
+    ``-h``) take no value, so the first other word is the command's name.
+    """
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(commands: Iterable[str] | None = None) -> tuple[argparse.ArgumentParser, dict[str, ModuleType]]:
+    """The argument parser and the command modules it dispatches to.
+
+    Parameters
+    ----------
+    commands : iterable of str, optional
+        The subcommands whose modules are imported and whose options the
+        parser knows (default: all).  The others are listed with their help
+        line only: enough for ``palpate --help``, never for running them.
+
+    Returns
+    -------
+    (ArgumentParser, dict of str to module)
+        The parser, and subcommand name -> module for the ``commands`` loaded.
+    """
+    loaded = COMMANDS.keys() if commands is None else set(commands)
     parser = PalpateArgumentParser(prog="palpate", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"palpate {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks and DEBUG logs")
     parser.add_argument("-v", "--verbose", action="store_true", help="INFO logs on stderr")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    modules = _load_commands()
-    for name, module in modules.items():
-        command_parser = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(command_parser)
+    modules = {}
+    for name, command in COMMANDS.items():
+        command_parser = sub.add_parser(name, help=command.help, description=command.help)
+        if name in loaded:
+            modules[name] = command_module(name)
+            modules[name].add_arguments(command_parser)
     return parser, modules
 
 
@@ -94,9 +149,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    try:  # importing the commands takes a while: a Ctrl+C meanwhile is an operator stop, not a traceback
-        parser, modules = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:  # importing a command takes a while: a Ctrl+C meanwhile is an operator stop, not a traceback
+        requested = requested_command(argv)
+        parser, modules = build_parser(() if requested is None else (requested,))
         args = parser.parse_args(argv)
+        if args.command not in modules:  # argparse read another word as the command: parse with them all
+            parser, modules = build_parser()
+            args = parser.parse_args(argv)
     except KeyboardInterrupt:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl+C must not kill the exit path (exit -2)
         print("palpate: stopped by the operator", file=sys.stderr)

@@ -37,7 +37,7 @@ PACKAGES = {
 #: the shared base every layer may import
 SHARED_BASE = frozenset({
     "palpate", "palpate.errors", "palpate.config", "palpate.clock", "palpate.atomic", "palpate.jsonable", "palpate.lazy",
-    "palpate.drivers",
+    "palpate.drivers", "palpate.threads",
 })
 
 LAYERS = ("palpate.actuators", "palpate.sensing", "palpate.perception", "palpate.policy", "palpate.mocks",

@@ -37,6 +37,7 @@ decides what it means.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import hashlib
 import io
@@ -53,6 +54,7 @@ from palpate.errors import OperatorStopError, UserError
 from palpate.drivers import require_extra
 from palpate.atomic import atomic_write_text
 from palpate.jsonable import to_plain
+from palpate.threads import set_thread_budget, thread_budget
 from palpate.policy.trials.dataset import LABELS_FILE, Trial, discover_trials
 
 __all__ = [
@@ -252,9 +254,38 @@ def _never() -> bool:
     return False
 
 
-def _worker_ignores_sigint() -> None:
-    """Initializer of a local worker: Ctrl+C is for the parent to interpret, never for a worker."""
+def _start_worker(threads: int) -> None:
+    """Initializer of a local worker: Ctrl+C is for the parent to interpret, never for a worker; its threads.
+
+    Each worker gets its share of the cores (``threads``) for palpate's own
+    thread pools, SciPy's FFTs and OpenCV, so the workers do not take turns
+    on oversubscribed cores.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import cv2
+
+    set_thread_budget(threads)
+    cv2.setNumThreads(threads)
+
+
+#: the BLAS libraries' thread counts, read once when a worker imports numpy: set for the workers (unless the
+#: user set them) to the worker's share of the cores, like palpate's own budget
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _workers_environment(threads: int) -> Iterator[None]:
+    """The BLAS thread variables the spawned workers inherit, for as long as the pool lives; then as they were."""
+    previous = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
+    for name, value in previous.items():
+        if value is None:
+            os.environ[name] = str(threads)
+    try:
+        yield
+    finally:
+        for name, value in previous.items():
+            if value is None:
+                os.environ.pop(name, None)
 
 
 def _terminate_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
@@ -309,8 +340,18 @@ def _run_local(
             yield job, analyze_trial(job)
         return
     context = multiprocessing.get_context("spawn")
+    threads = max(1, thread_budget() // workers)
+    with _workers_environment(threads):
+        yield from _run_pool(jobs, workers, threads, context, stop, stop_now)
+
+
+def _run_pool(
+    jobs: Sequence[TrialJob], workers: int, threads: int, context: multiprocessing.context.BaseContext,
+    stop: Callable[[], bool], stop_now: Callable[[], bool],
+) -> Iterator[tuple[TrialJob, dict]]:
+    """:func:`_run_local`'s pool of ``workers`` processes of ``threads`` threads each."""
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                                  initializer=_worker_ignores_sigint)
+                                                  initializer=_start_worker, initargs=(threads,))
     waiting = list(reversed(jobs))
     running: dict[concurrent.futures.Future, TrialJob] = {}
     try:
@@ -447,7 +488,7 @@ def run_batch(
     stop = stop if stop is not None else _never
     stop_now = stop_now if stop_now is not None else _never
     runner = (_run_dask(jobs, scheduler, connect_timeout_s, stop) if scheduler
-              else _run_local(jobs, workers if workers is not None else (os.cpu_count() or 1), stop, stop_now))
+              else _run_local(jobs, workers if workers is not None else thread_budget(), stop, stop_now))
     if jobs:
         try:
             for job, outcome in runner:

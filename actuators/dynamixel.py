@@ -104,6 +104,13 @@ class HardwareAlertError(DeviceFaultError):
 #: the fault name of an expired Bus Watchdog (in ``DeviceFaultError.faults``)
 BUS_WATCHDOG_FAULT = "bus_watchdog_expired"
 
+#: after a failed attempt (and after a retry that succeeded) the line is read until it has been quiet this
+#: long, s, so a late answer is dropped rather than taken for the next one: longer than a USB-serial adapter's
+#: latency timer (16 ms by default) plus a reply's transmission at 57,600 baud (~10 ms for 60 bytes)
+LATE_REPLY_QUIET_S = 0.05
+#: ...for at most this long, s (a line that keeps talking meets the retries' own errors instead)
+LATE_REPLY_MAX_WAIT_S = 0.5
+
 
 class BusWatchdogExpiredError(DeviceFaultError):
     """A servo's Bus Watchdog expired: it heard no packet within the timeout, stopped and refuses goals.
@@ -238,12 +245,15 @@ class DynamixelBus:
             if attempt < attempts:
                 _log.warning("%s: %s failed (%s), retry %d of %d", self.port_name, what,
                              self._describe(result, error), attempt, self.retries)
+                self._drop_late_replies()
         else:
             if result != sdk.COMM_SUCCESS:
                 reason = self._packets.getTxRxResult(result).replace("[TxRxResult] ", "")
                 raise CommunicationError(
                     f"{self.port_name} at {self.baud} baud: {what}: {reason} (after {attempts} attempts)"
                 )
+        if attempt > 1:  # an earlier attempt's answer may still be on its way: not the next instruction's
+            self._drop_late_replies()
         code = error & ~ALERT_BIT
         if code:
             name = STATUS_ERRORS.get(code, f"unknown_error_{code}")
@@ -251,6 +261,24 @@ class DynamixelBus:
         if error & ALERT_BIT and not allow_alert and dxl_id is not None:
             raise HardwareAlertError(f"{self.port_name}: {what}: servo ID {dxl_id} reports a hardware alert", dxl_id)
         return value
+
+    def _drop_late_replies(self) -> None:
+        """Read and drop what the line still brings until it has been quiet :data:`LATE_REPLY_QUIET_S`.
+
+        The SDK takes the first bytes of any status packet from the right ID
+        as the answer it waits for, whatever its length: a reply that comes
+        after its attempt timed out would otherwise be read as the answer to
+        the retry or to the next instruction (a read of another address
+        then returns that block's bytes).  Bounded by :data:`LATE_REPLY_MAX_WAIT_S`.
+        """
+        deadline = time.monotonic() + LATE_REPLY_MAX_WAIT_S
+        while True:
+            time.sleep(LATE_REPLY_QUIET_S)
+            waiting = self._port.getBytesAvailable()
+            if not waiting or time.monotonic() >= deadline:
+                return
+            dropped = self._port.readPort(waiting)
+            _log.info("%s: dropped %d late bytes before going on", self.port_name, len(dropped))
 
     def _describe(self, result: int, error: int) -> str:
         if result != sdk.COMM_SUCCESS:

@@ -41,7 +41,8 @@ non-linear linkage (``bend``), the truth a calibration must recover;
 Fault knobs: :attr:`DynamixelEmulator.no_reply` (instructions are executed,
 status packets are lost), :attr:`DynamixelEmulator.corrupt_crc` (status
 packets with a wrong CRC) and :attr:`DynamixelEmulator.corrupt_next_replies`
-(only the next N), :attr:`DynamixelEmulator.garble_next_requests` (the next
+(only the next N), :attr:`DynamixelEmulator.late_next_replies` (the next N answers come
+``late_reply_s`` late), :attr:`DynamixelEmulator.garble_next_requests` (the next
 N instruction packets arrive with a bad CRC: the servo answers a CRC error
 and ignores them), :meth:`EmulatedServo.raise_hardware_error`
 (Hardware Error Status bits and the alert bit, torque shut off per the
@@ -58,6 +59,7 @@ import math
 import os
 import select
 import termios
+import contextlib
 import threading
 import tty
 from collections.abc import Callable, Iterable, Sequence
@@ -706,6 +708,10 @@ class DynamixelEmulator:
         #: instruction packets with a bad CRC (each counts down to 0)
         self.corrupt_next_replies = 0
         self.garble_next_requests = 0
+        #: the next this many answers are sent ``late_reply_s`` late, from another thread (a starved host or
+        #: a USB-serial latency timer: a reply that comes after the host stopped waiting for it)
+        self.late_next_replies = 0
+        self.late_reply_s = 0.06
         self.reboot_time_s = 0.02
         self.packets_seen = 0
         self._reader = PacketReader()
@@ -867,11 +873,22 @@ class DynamixelEmulator:
                     return True
                 data = os.read(master, 4096)
                 replies = self.feed(data, baud=self._port_baud() if self.check_baud else None)
-                if replies:
+                if replies and self.late_next_replies > 0:
+                    self.late_next_replies -= 1
+                    late = threading.Timer(self.late_reply_s, self._write_late, args=(replies,))
+                    late.daemon = True
+                    late.start()
+                elif replies:
                     os.write(master, replies)
             except OSError:
                 return False
         return True
+
+    def _write_late(self, replies: bytes) -> None:
+        with self._lock:
+            if self._master is not None:
+                with contextlib.suppress(OSError):
+                    os.write(self._master, replies)
 
     def _on_clock(self, t: float) -> None:
         """Simulated time moved: apply what the host already sent, then run the motor to ``t``."""

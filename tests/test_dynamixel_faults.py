@@ -248,3 +248,22 @@ def test_servo_that_saw_a_bad_crc_is_asked_again(bus_and_gripper, caplog: pytest
     emulator.garble_next_requests = 0
     gripper.close()
     assert not servo.torque_on
+
+
+def test_late_answers_are_dropped_not_taken_for_the_next_read(bus_and_gripper, caplog: pytest.LogCaptureFixture) -> None:
+    """Four answers come after the host stopped waiting; the next read, of another block, gets its own bytes.
+
+    The SDK takes the first bytes of any status packet from the servo as the answer it waits for: without the
+    drain, the error block's late answer would be read as the position (its first bytes are zeros: 0 ticks).
+    """
+    emulator, servo, gripper = bus_and_gripper
+    gripper.bus.retries = 6
+    emulator.late_reply_s = 0.06  # past the SDK's packet timeout (~35 ms), before the retry's own would end
+    emulator.late_next_replies = 4  # measured: without the drain the position then reads 0 ticks (-160 mm)
+    with caplog.at_level("INFO", logger="palpate.actuators.dynamixel"):
+        gripper.bus.sync_read_items(70, 29, [1], [(70, 1), (98, 1)])
+        position = gripper.bus.sync_read(132, 4, [1])
+    assert position == {1: servo.get("Present Position")} and position[1] > 2000
+    assert any("dropped" in r.getMessage() and "late bytes" in r.getMessage() for r in caplog.records)
+    gripper.close()
+    assert not servo.torque_on

@@ -12,6 +12,25 @@ of std 4.3 px) with ilk on the same pairs in the same run; the default
 (how a pair runs when ``estimate_flow`` already computes pairs in parallel;
 beside the default it shows what OpenCV's thread sync costs).
 
+What is compared with what (ilk's settings against palpate's defaults):
+
+* window: ilk ``radius=7``, a 15x15 box (std 4.32 px); palpate a Gaussian of
+  std 4 (``sigma=4.0``), cut at 3 std;
+* warps: ilk's default ``num_warp=10`` on every pyramid level (5 levels
+  here: it halves down to 16 px); palpate 5 on the finest level and 2 on
+  each of its 3 coarser ones (``iterations``, ``coarse_iterations``);
+* median between warps: ilk's default ``prefilter=False`` has none (its
+  ``prefilter=True`` is a 3x3 median before every warp); palpate a 5x5
+  median before every warp;
+* gradients: ilk central differences of the warped second frame, every
+  warp; palpate Scharr of the first frame, once per level.
+
+The headline ratio is against ilk's defaults (the function as users call
+it).  Two reference rows, one run each, show ilk nearer palpate's layout:
+with its median (``prefilter=True``), and with palpate's finest-level warp
+count too (``num_warp=5, prefilter=True``: ilk then does half its default
+work); the headline prints the ratio against the latter as well.
+
     .venv/bin/python bench/bench_flow.py
 """
 
@@ -26,6 +45,13 @@ import numpy as np
 from skimage.registration import optical_flow_ilk
 
 from palpate.perception.flow import endpoint_error, get_backend
+
+#: reference rows: ilk with its median, and with palpate's finest-level warp count as well (see the docstring)
+REFERENCE_MEDIAN = "ilk r=7 prefilter"
+REFERENCE_MATCHED = "ilk r=7 num_warp=5 prefilter"
+#: best of this many runs for palpate's rows and the OpenCV ones (a run takes 20-400 ms; on a shared machine one
+#: burst of another process's work can slow all of five in a row); ilk's rows take seconds, best of 2 and of 1
+LK_REPEAT = 10
 
 DATA = Path(os.environ.get("PALPATE_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
@@ -89,21 +115,27 @@ def main() -> None:
     for name, a, b, truth, mask in cases:
         t_ilk, c_ilk, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7), repeat=2)
         rows = [("skimage optical_flow_ilk r=7", t_ilk, c_ilk, np.dstack([uu, vv]))]
+        for label, settings in ((REFERENCE_MEDIAN, {"prefilter": True}),
+                                (REFERENCE_MATCHED, {"prefilter": True, "num_warp": 5})):
+            t, c, (vv, uu) = _time(lambda: optical_flow_ilk(a, b, radius=7, **settings), repeat=1)
+            rows.append((label, t, c, np.dstack([uu, vv])))
         for label, fn in (("palpate lk (sigma 8)", lambda: lk(a, b)[0]),
                           ("palpate lk (sigma 4)", lambda: lk(a, b, sigma=4.0)[0]),
                           ("palpate lk (sigma 4, 1 thread)", lambda: _one_thread(lambda: lk(a, b, sigma=4.0)[0])),
                           ("opencv dis (medium)", lambda: dis(a, b)[0]),
                           ("opencv farneback", lambda: farneback(a, b)[0])):
-            rows.append((label, *_time(fn, repeat=5)))
+            rows.append((label, *_time(fn, repeat=LK_REPEAT)))
         epe = {}
         for label, t, c, flow in rows:
             epe[label] = endpoint_error(flow, truth, mask)
             print(f"{name:<24}{label:<32}{t:>8.3f}{c:>8.3f}{epe[label]:>8.3f}{t_ilk / t:>12.1f}{c_ilk / c:>11.1f}")
-        ilk, lk8, lk4, lk4one = rows[0], rows[1], rows[2], rows[3]
+        ilk, matched, lk8, lk4, lk4one = rows[0], rows[2], rows[3], rows[4], rows[5]
         headline.append(f"{name}: palpate lk (sigma 4) {t_ilk / lk4[1]:.0f}x faster than ilk (wall; "
                         f"{c_ilk / lk4[2]:.0f}x CPU), EPE {epe[lk4[0]]:.4f} vs {epe[ilk[0]]:.4f} px; on 1 OpenCV "
                         f"thread {t_ilk / lk4one[1]:.0f}x (CPU {c_ilk / lk4one[2]:.0f}x); default sigma 8: "
-                        f"{t_ilk / lk8[1]:.0f}x, EPE {epe[lk8[0]]:.4f} px")
+                        f"{t_ilk / lk8[1]:.0f}x, EPE {epe[lk8[0]]:.4f} px; vs ilk num_warp=5 prefilter: "
+                        f"{matched[1] / lk4[1]:.0f}x wall ({matched[2] / lk4[2]:.0f}x CPU), its EPE "
+                        f"{epe[matched[0]]:.4f} px")
     print()
     for line in headline:
         print(line)

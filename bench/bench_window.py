@@ -7,8 +7,8 @@ each gain of the ramp (G = 1, 4, 16).  The ratio processing / recording
 below 1 means the loop keeps up with the camera (goal: less).  Each size
 is measured with every flow backend given (default: the paper's LK and
 OpenCV's DIS), side by side on the same recorded window, once with the
-detection flow of the unfiltered frames computed at every gain and once
-computed for the first gain and reused (the loop's ``DetectionCache``).
+detection (the unfiltered frames' temporal spectrum) computed at every gain
+and once computed for the first gain and reused (the loop's ``DetectionCache``).
 
 Run: ``.venv/bin/python bench/bench_window.py [--sizes 128x96 320x240 640x480] [--flows lk dis] [--repeat 3]``
 """

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib
 import logging
-import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from palpate.perception.errors import InputError
+from palpate.threads import thread_budget
 
 __all__ = ["FLOW_BACKENDS", "FlowField", "get_backend", "estimate_flow", "endpoint_error"]
 
@@ -88,9 +88,10 @@ def estimate_flow(
     informed_init: bool = False,
     min_confidence: float | None = None,
     workers: int | None = None,
+    region: tuple[int, int, int, int] | None = None,
     **params: object,
 ) -> FlowField:
-    """Flow between every pair of consecutive frames.
+    """Flow between every pair of consecutive frames (of the whole frames, or of one region of them).
 
     Parameters
     ----------
@@ -106,6 +107,12 @@ def estimate_flow(
         Threads computing pairs at once (the backends' OpenCV and numpy
         calls release the GIL); default the number of CPUs.  Informed
         initialisation chains the pairs, so it always runs in one thread.
+    region : (x, y, w, h), optional
+        Estimate the flow of this crop only (columns ``x .. x+w-1``, rows
+        ``y .. y+h-1``, px; the backend sees the crop as its frames); the
+        returned arrays keep the full frame size, with flow 0 and confidence
+        0 (no information) outside.  Memory outside the crop's rows is never
+        written, so it costs no resident memory.
     **params
         Passed to the backend.
 
@@ -120,18 +127,31 @@ def estimate_flow(
         raise InputError(f"estimate_flow: need at least 2 frames, got {x.shape[0]}")
     pair = get_backend(method)
     n, rows, cols = x.shape
-    flow = np.empty((n - 1, rows, cols, 2), np.float32)
-    confidence = np.empty((n - 1, rows, cols), np.float32)
-    threads = 1 if informed_init else max(1, min(workers or os.cpu_count() or 1, n - 1))
+    if region is None:
+        flow = np.empty((n - 1, rows, cols, 2), np.float32)
+        confidence = np.empty((n - 1, rows, cols), np.float32)
+        box = (slice(0, rows), slice(0, cols))
+    else:
+        rx, ry, rw, rh = (int(v) for v in region)
+        if rw < 1 or rh < 1 or rx < 0 or ry < 0 or rx + rw > cols or ry + rh > rows:
+            raise InputError(f"estimate_flow: region {rx},{ry},{rw},{rh} does not fit in a {cols}x{rows} frame")
+        flow = np.zeros((n - 1, rows, cols, 2), np.float32)  # zero pages: only the crop's rows become resident
+        confidence = np.zeros((n - 1, rows, cols), np.float32)
+        box = (slice(ry, ry + rh), slice(rx, rx + rw))
+
+    def frame(k: int) -> np.ndarray:
+        return x[k] if region is None else np.ascontiguousarray(x[k][box])
+
+    threads = 1 if informed_init else max(1, min(workers or thread_budget(), n - 1))
     if threads == 1:
         init = None
         for k in range(n - 1):
-            flow[k], confidence[k] = pair(x[k], x[k + 1], init=init, **params)
-            init = flow[k] if informed_init else None
+            flow[k][box], confidence[k][box] = pair(frame(k), frame(k + 1), init=init, **params)
+            init = flow[k][box] if informed_init else None
     else:
 
         def run(k: int) -> None:
-            flow[k], confidence[k] = pair(x[k], x[k + 1], **params)
+            flow[k][box], confidence[k][box] = pair(frame(k), frame(k + 1), **params)
 
         with ThreadPoolExecutor(max_workers=threads) as pool:
             for _ in pool.map(run, range(n - 1)):  # re-raises the first error

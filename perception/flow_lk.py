@@ -28,11 +28,18 @@ writing into buffers that each thread keeps per level shape and reuses for
 the next pair (a warp allocates nothing; fresh megabyte planes cost page
 faults on every pair).  A wide
 window (sigma >= 2.5 px) is summed on a reduced copy (see :func:`_blur`),
-and the closed-form 2x2 solve is done on the grid of its first halving,
-where the windowed sums are band-limited; the flow is held on that grid
-and brought to the full one with the ``pyrUp`` that would have ended the
-window anyway (a quarter of the per-pixel arithmetic, and of the median's,
-for the same end-point error: bench/bench_flow.py).
+and the closed-form 2x2 solve is done on the coarsest grid of its halvings
+on which the window's std is still at least a pixel (:data:`MIN_SOLVE_STD`:
+the windowed sums are band-limited there), the grid of the first halving
+for sigma 2.5-3.9, of the second for sigma 4 and more; the flow is held
+on that grid (the median between warps too) and brought to the full one
+with the ``pyrUp`` steps that would have ended the window anyway.  For
+sigma 4 that is a sixteenth of the per-pixel arithmetic of the solve and of
+the median, and the flow held on that grid is the smoother for it where the
+window cannot resolve more anyway (bench/bench_flow.py: Sintel EPE 0.388
+instead of 0.433 px with the solve on the first halving's grid, synthetic
+0.05065 instead of 0.05076 px; sigma 8, also on the quarter grid: 0.482
+instead of 0.493 and 0.04903 instead of 0.04904 px).
 
 ``finest_level`` > 0 stops the refinement on a reduced level and
 interpolates the flow (and confidence) back onto the full grid: for
@@ -65,19 +72,30 @@ _PYR_VARIANCE = 1.0  # variance (px^2 of the finer level) of the 5-tap kernel of
 GAUSSIAN_HALF_WIDTH = 3.0
 #: median filter of the flow before every warp (as in scikit-image's ilk ``prefilter`` and Sun, Roth and
 #: Black's "secrets" of warping flow): it removes the isolated wrong vectors that occlusions and flat patches
-#: leave, which every later warp would otherwise spread; 5x5 px on the full grid, and 5x5 on the halved grid
-#: of a wide window too (3x3 there, the same extent, loses most of the gain: Sintel, sigma 4, EPE 0.50
-#: instead of 0.43 px)
+#: leave, which every later warp would otherwise spread.  On the solve grid (see :data:`MIN_SOLVE_STD`): 5x5 px
+#: on the full grid and on the grid of the first halving (there 3x3 loses most of the gain: Sintel, sigma 4 solved
+#: on that grid, EPE 0.50 instead of 0.43 px), 3x3 on deeper grids, 12 px of the frame for sigma 4 (EPE 0.388 px
+#: against 0.433 with the 5x5 of the halved grid; a 5x5 there, 20 px of the frame, gives 0.327 px but spreads the
+#: flow of a small squeezed object: tests/test_analyze.py's F1 foam, 128x96 px, nu 0.838 instead of 0.804)
 MEDIAN_FULL_GRID = 5
 MEDIAN_HALVED_GRID = 5
+MEDIAN_DEEPER_GRID = 3
 #: a window is halved while the Gaussian it leaves on the halved grid has at least this std (px of that grid):
-#: 1 px for the first halving, whose grid the solve then uses (the sums are band-limited there); 0.5 px for
+#: 1 px for the first halving, whose grid the solve may use (the sums are band-limited there); 0.5 px for
 #: deeper ones, which only pass the sums through (pyrDown and pyrUp are near-Gaussian themselves: the window's
 #: std stays within 1 % of sigma for 2-16 px).  Sigma 4 then sums with a 5-tap Gaussian on the quarter grid
 #: instead of a 13-tap one on the halved grid (a third less time per window); end-point error, bench/bench_flow.py,
 #: Sintel 0.433 instead of 0.437 px, synthetic 0.0508 instead of 0.0507 px
 _MIN_REST_FIRST = 1.0
 _MIN_REST_DEEPER = 0.5
+#: the solve grid is the coarsest of the window's halvings on which the window's std (sigma / 2**k) is at least
+#: this many px of that grid: a Gaussian of std 1 px keeps 0.7 % of its gain at that grid's Nyquist frequency, so
+#: the windowed sums are band-limited there and lose nothing to the coarser sampling (sigma 4: the quarter grid)
+MIN_SOLVE_STD = 1.0
+#: but at most two halvings down: the flow held on the eighth grid (sigma 8) is smoothed over 8 px and biases the
+#: nu of a small squeezed object (tests/test_analyze.py, F1 foam filling 40 % of a 192x144 frame: 0.831 instead
+#: of 0.800, with the 3x3 median there); on the quarter grid that test's tolerances hold as before
+MAX_SOLVE_DEPTH = 2
 #: bilinear warp whose map is the flow itself (OpenCV adds each pixel's own position): no coordinate planes
 _WARP = cv2.INTER_LINEAR | cv2.WARP_RELATIVE_MAP
 
@@ -105,18 +123,13 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     aliases, and it costs a fraction of a full-size 8-sigma kernel.  How
     far it halves: :data:`_MIN_REST_FIRST`, :data:`_MIN_REST_DEEPER`.
     """
-    return _reduced_blur(image, sigma, keep_first_halving=False)
-
-
-def _reduced_blur(image: np.ndarray, sigma: float, *, keep_first_halving: bool) -> np.ndarray:
-    """The window of :func:`_blur`; with ``keep_first_halving`` its last ``pyrUp`` is left out."""
     shapes, rest = _blur_plan(float(sigma), image.shape[0], image.shape[1])
     small = image
     for _ in shapes:
         small = cv2.pyrDown(small, borderType=cv2.BORDER_REPLICATE)
     if rest > 0.3:
         small = _gaussian(small, rest)
-    for size in reversed(shapes[1:] if keep_first_halving else shapes):
+    for size in reversed(shapes):
         small = cv2.pyrUp(small, dstsize=size)
     return small
 
@@ -137,9 +150,18 @@ def _blur_plan(sigma: float, rows: int, cols: int) -> tuple[tuple[tuple[int, int
     return tuple(shapes), math.sqrt(max(sigma * sigma - variance, 0.0)) / 2 ** len(shapes)
 
 
-def _halves(sigma: float, rows: int, cols: int) -> bool:
-    """Whether the window of std ``sigma`` on a (rows, cols) level is summed (and solved) on a halved grid."""
-    return bool(_blur_plan(float(sigma), rows, cols)[0])
+def _solve_depth(sigma: float, rows: int, cols: int) -> int:
+    """How many of its window's halvings the (rows, cols) level's solve grid is below the level (0: none).
+
+    The coarsest grid the window's plan (:func:`_blur_plan`) makes on which
+    ``sigma / 2**depth`` >= :data:`MIN_SOLVE_STD`, at most
+    :data:`MAX_SOLVE_DEPTH` halvings down.
+    """
+    halvings = len(_blur_plan(float(sigma), rows, cols)[0])
+    depth = 0
+    while depth < min(halvings, MAX_SOLVE_DEPTH) and sigma / 2 ** (depth + 1) >= MIN_SOLVE_STD:
+        depth += 1
+    return depth
 
 
 def _tensor(ix: np.ndarray, iy: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -195,14 +217,15 @@ def _resize_flow(flow: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 class _Window:
-    """The Gaussian window of :func:`_reduced_blur` on (rows, cols) images, written into a given buffer.
+    """The Gaussian window of :func:`_blur` on (rows, cols) images, left on the grid of its ``keep``-th halving.
 
     The chain of ``pyrDown``, Gaussian and ``pyrUp`` is planned once per
     pyramid level and its intermediate images are preallocated, so a warp
-    allocates nothing (each call of the window is one pass of each step).
+    allocates nothing (each call of the window is one pass of each step);
+    the last ``keep`` ``pyrUp`` steps are left out (the solve grid).
     """
 
-    def __init__(self, rows: int, cols: int, sigma: float, *, keep_first_halving: bool) -> None:
+    def __init__(self, rows: int, cols: int, sigma: float, *, keep: int) -> None:
         shapes, rest = _blur_plan(float(sigma), rows, cols)
         steps: list[tuple[str, tuple[int, int]]] = []  # (kind, (cols, rows) of its result)
         size = (cols, rows)
@@ -211,7 +234,7 @@ class _Window:
             steps.append(("down", size))
         if rest > 0.3:
             steps.append(("blur", size))
-        for up in reversed(shapes[1:] if keep_first_halving else shapes):
+        for up in reversed(shapes[keep:]):
             steps.append(("up", up))
         self.rest = rest
         self.kernel = 2 * math.ceil(GAUSSIAN_HALF_WIDTH * rest) + 1
@@ -290,22 +313,35 @@ class _LevelWork:
 
     Planes of the level, (rows, cols): the level's frames ``a``, ``b`` (for
     levels below the input), the flow ``u``, ``v``, the gradients, the warped
-    frame and a product; planes of the solve grid (the window's output):
-    the tensor, ``b`` of the normal equations, the solver's six, the flow
-    held there and its 16-bit median images.
+    frame and a product; planes of the solve grid (the window's output,
+    :attr:`depth` halvings down): the tensor, ``b`` of the normal equations,
+    the solver's six, the flow held there and its 16-bit median images;
+    :attr:`flow` holds the flow on every grid from the level's (index 0, the
+    planes ``u``, ``v``) to the solve grid's (index :attr:`depth`, the
+    :attr:`state`), each the ``pyrUp`` of the next.
     """
 
     def __init__(self, rows: int, cols: int, sigma: float) -> None:
-        self.half = _halves(sigma, rows, cols)
-        self.window = _Window(rows, cols, sigma, keep_first_halving=self.half)
+        self.depth = _solve_depth(sigma, rows, cols)
+        self.window = _Window(rows, cols, sigma, keep=self.depth)
         level = (rows, cols)
-        solve = self.window.shape if self.half else level
         self.a, self.b, self.u, self.v, self.ix, self.iy, self.warped, self.product = (
             np.empty(level, np.float32) for _ in range(8))
         self.sums = tuple(np.empty(self.window.shape, np.float32) for _ in range(5))  # sxx, sxy, syy, bx, by
         self.solver = tuple(np.empty(self.window.shape, np.float32) for _ in range(6))
-        self.state = (np.empty(solve, np.float32), np.empty(solve, np.float32)) if self.half else (self.u, self.v)
-        self.quantised = (np.empty(solve, np.uint16), np.empty(solve, np.uint16))
+        grids = [level]
+        for _ in range(self.depth):
+            grids.append(((grids[-1][0] + 1) // 2, (grids[-1][1] + 1) // 2))
+        self.flow = [(self.u, self.v)] + [(np.empty(g, np.float32), np.empty(g, np.float32)) for g in grids[1:]]
+        self.state = self.flow[-1]
+        self.quantised = (np.empty(grids[-1], np.uint16), np.empty(grids[-1], np.uint16))
+
+    def expand(self) -> None:
+        """The flow of the solve grid (:attr:`state`) onto every finer grid up to the level's, by ``pyrUp``."""
+        for finer, coarser in zip(self.flow[-2::-1], self.flow[:0:-1]):
+            size = finer[0].shape[::-1]
+            cv2.pyrUp(coarser[0], dst=finer[0], dstsize=size)
+            cv2.pyrUp(coarser[1], dst=finer[1], dstsize=size)
 
 
 #: per-thread cache of :class:`_LevelWork` by (rows, cols, sigma): consecutive pairs of a video reuse the same
@@ -356,42 +392,54 @@ def _refine_level(
     solver: _DampedSolver,
     tolerance: float,
     symmetric: bool,
-    coarser: tuple[np.ndarray, np.ndarray] | None = None,
+    coarser: _LevelWork | None = None,
     *,
     confidence: bool = True,
 ) -> np.ndarray | None:
     """Warp-and-solve ``iterations`` times on one pyramid level; the flow ``work.u``, ``work.v`` in place.
 
-    ``work.u``, ``work.v`` (px of this level) hold the starting flow, except
-    on a wide window whose halved grid is the grid of ``coarser``, the flow
-    of the next coarser level (px of that level): the level starts from it
-    (``u = pyrUp(2 u_coarser)``).  ``symmetric``: gradients of the mean of
-    the first and the warped second frame, recomputed every warp (else the
-    first frame's, and its tensor, once per level).
+    The level starts from ``coarser``, the next coarser level's work (its
+    flow in px of that level, on each of its grids): twice its flow on the
+    grid that is this level's solve grid (``pyrUp`` of it onto this level's
+    grid when the solve is on the level's own grid); without ``coarser``
+    from ``work.u``, ``work.v`` (px of this level), sampled onto the solve
+    grid.  ``symmetric``: gradients of the mean of the first and the warped
+    second frame, recomputed every warp (else the first frame's, and its
+    tensor, once per level).
 
-    A wide window's sums and solve live on the grid of its first halving
-    (see the module docstring); the flow is then held there too (the level's
-    flow is ``pyrUp`` of it, which is all the detail the coarser levels and
-    the updates give it), and the median between warps runs on that grid.
+    A wide window's sums and solve live on a reduced grid (see the module
+    docstring); the flow is then held there too (the level's flow is
+    ``pyrUp`` of it, which is all the detail the coarser levels and the
+    updates give it), and the median between warps runs on that grid.
 
     Returns the smaller eigenvalue of the (last) structure tensor on this
     level's grid, (grey/px)^2 of this level (None unless ``confidence``).
     """
     rows, cols = a.shape
-    half, window, u, v = work.half, work.window, work.u, work.v
+    depth, window, u, v = work.depth, work.window, work.u, work.v
     warped, product, ix, iy = work.warped, work.product, work.ix, work.iy
     sxx, sxy, syy, bx, by = work.sums
     state_u, state_v = work.state
-    if half:
-        if coarser is not None and coarser[0].shape == state_u.shape:
-            np.multiply(coarser[0], np.float32(2.0), out=state_u)
-            np.multiply(coarser[1], np.float32(2.0), out=state_v)
-        else:
-            np.copyto(state_u, u[::2, ::2])
-            np.copyto(state_v, v[::2, ::2])
-        median = MEDIAN_HALVED_GRID
+    two = np.float32(2.0)
+    if coarser is None:
+        if depth:
+            np.copyto(state_u, u[:: 2**depth, :: 2**depth])
+            np.copyto(state_v, v[:: 2**depth, :: 2**depth])
+    elif depth == 0:
+        cv2.pyrUp(coarser.u, dst=u, dstsize=(cols, rows))
+        cv2.pyrUp(coarser.v, dst=v, dstsize=(cols, rows))
+        u *= two
+        v *= two
     else:
-        median = MEDIAN_FULL_GRID
+        grid = depth - 1  # this level's solve grid is the coarser level's grid of this index
+        if grid <= coarser.depth:
+            start_u, start_v = coarser.flow[grid]
+        else:  # the coarser level solves on a finer grid of its own (not with one sigma for all levels): sample it
+            step = 2 ** (grid - coarser.depth)
+            start_u, start_v = coarser.state[0][::step, ::step], coarser.state[1][::step, ::step]
+        np.multiply(start_u, two, out=state_u)
+        np.multiply(start_v, two, out=state_v)
+    median = (MEDIAN_DEEPER_GRID if depth > 1 else MEDIAN_HALVED_GRID) if depth else MEDIAN_FULL_GRID
 
     def tensor_of() -> None:
         np.multiply(ix, ix, out=product)
@@ -409,9 +457,7 @@ def _refine_level(
     for _ in range(iterations):
         _median(state_u, median, work.quantised)
         _median(state_v, median, work.quantised)
-        if half:
-            cv2.pyrUp(state_u, dst=u, dstsize=(cols, rows))
-            cv2.pyrUp(state_v, dst=v, dstsize=(cols, rows))
+        work.expand()
         # I1(x + X): the flow itself is the map (relative to each pixel's own position)
         cv2.remap(b, u, v, _WARP, dst=warped, borderMode=cv2.BORDER_REPLICATE)
         if symmetric:  # Scharr is linear: the mean's gradient is the sum's at half the scale
@@ -428,14 +474,12 @@ def _refine_level(
         state_v += dv
         if (cv2.norm(du, cv2.NORM_L1) + cv2.norm(dv, cv2.NORM_L1)) * inverse_count < tolerance:  # mean |du| + |dv|
             break
-    if half:  # the last update, onto the level's grid (pyrUp weights are positive and sum to one)
-        cv2.pyrUp(state_u, dst=u, dstsize=(cols, rows))
-        cv2.pyrUp(state_v, dst=v, dstsize=(cols, rows))
+    work.expand()  # the last update, onto every grid (pyrUp weights are positive and sum to one)
     if not confidence:
         return None
     eigenvalue = _min_eigenvalue(*solver.tensor)
-    if half:
-        eigenvalue = cv2.pyrUp(eigenvalue, dstsize=(cols, rows))
+    for finer in work.flow[-2::-1]:
+        eigenvalue = cv2.pyrUp(eigenvalue, dstsize=finer[0].shape[::-1])
     return eigenvalue
 
 
@@ -540,25 +584,16 @@ def lucas_kanade_pair(
         np.copyto(coarsest.u, start[..., 0])
         np.copyto(coarsest.v, start[..., 1])
     step = np.float32(max_step)
-    u = v = None
     for level in range(count - 1, finest - 1, -1):
         a, b = pyramid[level]
         work = works[level]
-        coarser = None
-        if u is not None:
-            coarser = (u, v)
-            if not (work.half and u.shape == work.state[0].shape):  # else the level starts from the coarser grid
-                cv2.pyrUp(u, dst=work.u, dstsize=(a.shape[1], a.shape[0]))
-                cv2.pyrUp(v, dst=work.v, dstsize=(a.shape[1], a.shape[0]))
-                work.u *= np.float32(2.0)
-                work.v *= np.float32(2.0)
+        coarser = works[level + 1] if level + 1 < count else None
         confidence = _refine_level(
             a, b, work, sigma, iterations if level == finest else coarse_iterations,
             _DampedSolver(regularization, step, work.solver), tolerance, symmetric, coarser,
             confidence=level == finest,
         )
-        u, v = work.u, work.v
-    flow = cv2.merge([u, v])
+    flow = cv2.merge([works[finest].u, works[finest].v])
     if finest > 0:
         flow = _resize_flow(flow, i0.shape)
         # (grey/px)^2 of the reduced level -> of the full grid: gradients shrink by 2 per level

@@ -251,10 +251,22 @@ def structure_metric(image: np.ndarray, sigma: float, *, power: float = 2.0) -> 
     j[..., 0, 0] = ndimage.gaussian_filter(ix * ix, sigma)
     j[..., 1, 1] = ndimage.gaussian_filter(iy * iy, sigma)
     j[..., 0, 1] = j[..., 1, 0] = ndimage.gaussian_filter(ix * iy, sigma)
-    values, vectors = np.linalg.eigh(j)
-    top = values[..., 1:2]
-    scaled = np.divide(np.maximum(values, 0.0), top, out=np.zeros_like(values), where=top > 0) ** power
-    return np.einsum("...ik,...k,...jk->...ij", vectors, scaled, vectors)
+    # closed-form eigen-decomposition of the symmetric 2x2 J (no per-pixel LAPACK call): with the unit
+    # eigenvector e of the larger eigenvalue, sum_k s_k v_k v_k^T = s_min I + (s_max - s_min) e e^T
+    a, b, c = j[..., 0, 0], j[..., 0, 1], j[..., 1, 1]
+    half_sum, root = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    top, low = half_sum + root, np.maximum(half_sum - root, 0.0)
+    positive = top > 0
+    s_max = positive.astype(np.float64)
+    s_min = np.divide(low, top, out=np.zeros_like(top), where=positive) ** power
+    angle = 0.5 * np.arctan2(2.0 * b, a - c)
+    ex, ey = np.cos(angle), np.sin(angle)
+    spread = s_max - s_min
+    out = np.empty_like(j)
+    out[..., 0, 0] = s_min + spread * ex * ex
+    out[..., 1, 1] = s_min + spread * ey * ey
+    out[..., 0, 1] = out[..., 1, 0] = spread * ex * ey
+    return out
 
 
 def affine_fit(
@@ -293,19 +305,26 @@ def affine_fit(
     b : ndarray, shape (2,)
         px/frame.
     """
-    y, x = np.nonzero(mask)
+    index = np.flatnonzero(mask)  # row-major, as np.nonzero; np.take gathers far faster than a boolean mask
+    y, x = np.divmod(index, mask.shape[1])
     if x.size < 3:
         raise InputError(f"affine_fit: need at least 3 pixels, got {x.size}")
-    v = np.asarray(field_xy, np.float64)[mask]
-    base = np.sqrt(np.hypot(v[:, 0], v[:, 1])) if weights is None else np.asarray(weights, np.float64)[mask]
-    m = np.broadcast_to(np.eye(2), (x.size, 2, 2)) if metric is None else np.asarray(metric, np.float64)[mask]
+    v = np.take(np.asarray(field_xy).reshape(-1, 2), index, axis=0).astype(np.float64)
+    base = (np.sqrt(np.hypot(v[:, 0], v[:, 1])) if weights is None
+            else np.take(np.asarray(weights).reshape(-1), index).astype(np.float64))
+    m = (np.broadcast_to(np.eye(2), (x.size, 2, 2)) if metric is None
+         else np.take(np.asarray(metric).reshape(-1, 2, 2), index, axis=0).astype(np.float64))
     design = np.column_stack([x, y, np.ones_like(x)]).astype(np.float64)  # (k, 3)
-    # theta = [A00, A01, b0, A10, A11, b1]; J_i (2, 6) = blockdiag(design_i, design_i)
-    mdd = m[:, :, :, None, None] * (design[:, None, None, :, None] * design[:, None, None, None, :])  # (k,2,2,3,3)
+    xf, yf = design[:, 0].copy(), design[:, 1].copy()
+    # theta = [A00, A01, b0, A10, A11, b1]; J_i (2, 6) = blockdiag(design_i, design_i), so the normal matrix
+    # is sum_k w_k M_k (x) d_k d_k^T: one (4, k) @ (k, 9) product per iteration instead of a (k, 2, 2, 3, 3) array
+    outer = (design[:, :, None] * design[:, None, :]).reshape(-1, 9)  # (k, 9)
+    metric_flat = m.reshape(-1, 4)  # (k, 4)
+    metric_v = np.einsum("kij,kj->ki", m, v)  # (k, 2): M_k v_k
     w = base
     for iteration in range(robust_iterations + 1):
-        normal = np.einsum("k,kijab->iajb", w, mdd).reshape(6, 6)
-        rhs = np.einsum("k,kij,kj,ka->ia", w, m, v, design).reshape(6)
+        normal = ((metric_flat * w[:, None]).T @ outer).reshape(2, 2, 3, 3).transpose(0, 2, 1, 3).reshape(6, 6)
+        rhs = ((metric_v * w[:, None]).T @ design).reshape(6)
         try:
             theta = np.linalg.solve(normal, rhs)
         except np.linalg.LinAlgError:
@@ -313,7 +332,10 @@ def affine_fit(
         coef = theta.reshape(2, 3)
         if iteration == robust_iterations:
             break
-        residual = np.hypot(*(v - design @ coef.T).T)
+        # residual lengths from the 6 coefficients directly (a (k, 3) @ (3, 2) product is slow in numpy)
+        rx = v[:, 0] - (coef[0, 0] * xf + coef[0, 1] * yf + coef[0, 2])
+        ry = v[:, 1] - (coef[1, 0] * xf + coef[1, 1] * yf + coef[1, 2])
+        residual = np.sqrt(rx * rx + ry * ry)
         scale = ROBUST_SCALE_PER_MEDIAN * float(np.median(residual)) + 1e-12
         w = base / (1.0 + (residual / scale) ** 2)
     return coef[:, :2].copy(), coef[:, 2].copy()

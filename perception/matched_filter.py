@@ -30,6 +30,15 @@ and only the few planes near ``w_n = 0`` go through ``fft2``, H and
 ``ifft2``.  The result equals the full 3-D filtering (to float32 rounding)
 at a fraction of its cost, and H is never held for more than one
 ``(rows, cols)`` plane.
+
+Most temporal frequencies are rejected outright (H = 0 between the
+harmonics, far from ``w_n = 0``).  When the planes that are kept are few
+(:data:`SPARSE_PLANE_SHARE`), their DFT along time is taken directly as one
+matrix product of the frames with the cosines and sines of those
+frequencies, and the filtered video is rebuilt from them by another: the
+same numbers as the FFT of every frequency followed by an inverse FFT of a
+spectrum that is mostly zero, for less time and without holding the whole
+spectrum.
 """
 
 from __future__ import annotations
@@ -43,6 +52,7 @@ import scipy.fft
 
 from palpate.config import Validated
 from palpate.perception.errors import InputError
+from palpate.threads import thread_budget
 
 __all__ = [
     "FilterSettings",
@@ -260,9 +270,20 @@ def matched_filter(
         settings = _with_gain(settings, gain)
     period = _check_period(period_frames)
     n, rows, cols = x.shape
+    freq_n = scipy.fft.rfftfreq(n)
+    fu = scipy.fft.fftfreq(cols).astype(np.float32)
+    fv = scipy.fft.fftfreq(rows).astype(np.float32)
+    r_max = float(np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2).max())
+    h_n = harmonic_response(freq_n, period, settings)
+    constants = [_constant_plane(abs(float(f)), float(h), r_max, settings) for f, h in zip(freq_n, h_n)]
+    kept = [i for i, c in enumerate(constants) if c is None or c != 0.0]
+    if len(kept) <= SPARSE_PLANE_SHARE * len(freq_n):
+        log.debug("matched filter: %s frames, T=%.3f, G=%.3g, %d of %d frequencies kept", n, period, settings.gain,
+                  len(kept), len(freq_n))
+        return _filter_kept_frequencies(x.astype(np.float32, copy=False), kept, constants, freq_n, h_n, settings)
     # temporal real DFT first: H is diagonal in frequency, so each temporal-frequency plane is
     # filtered on its own, and only the planes where H varies in space need a spatial DFT
-    spectrum = scipy.fft.rfft(x.astype(np.float32, copy=False), axis=0, workers=-1)
+    spectrum = scipy.fft.rfft(x.astype(np.float32, copy=False), axis=0, workers=thread_budget())
     freq_n = scipy.fft.rfftfreq(n)
     fu = scipy.fft.fftfreq(cols).astype(np.float32)
     fv = scipy.fft.fftfreq(rows).astype(np.float32)
@@ -273,18 +294,61 @@ def matched_filter(
     for i, (f, h) in enumerate(zip(freq_n, h_n)):
         constant = _constant_plane(abs(float(f)), float(h), r_max, settings)
         if constant is None:
-            spatial = scipy.fft.fft2(spectrum[i], workers=-1)
+            spatial = scipy.fft.fft2(spectrum[i], workers=thread_budget())
             spatial *= filter_plane(f, float(h), freq_r, settings, out=plane)
-            spectrum[i] = scipy.fft.ifft2(spatial, workers=-1, overwrite_x=True)
+            spectrum[i] = scipy.fft.ifft2(spatial, workers=thread_budget(), overwrite_x=True)
         elif constant == 0.0:
             spectrum[i] = 0.0
         elif constant != 1.0:
             spectrum[i] *= np.float32(constant)
     log.debug("matched filter: %s frames, T=%.3f, G=%.3g", n, period, settings.gain)
-    return scipy.fft.irfft(spectrum, n=n, axis=0, workers=-1, overwrite_x=True)
+    return scipy.fft.irfft(spectrum, n=n, axis=0, workers=thread_budget(), overwrite_x=True)
+
+
+def _filter_kept_frequencies(
+    video: np.ndarray, kept: list[int], constants: list[float | None], freq_n: np.ndarray, h_n: np.ndarray,
+    settings: FilterSettings,
+) -> np.ndarray:
+    """:func:`matched_filter` through a direct DFT at the ``kept`` rfft bins only (all others have H = 0).
+
+    ``X_b = sum_t x_t exp(-2 pi i b t / n)`` for the kept bins b (one matrix
+    product), each plane filtered as in :func:`matched_filter`, and
+    ``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))`` with ``c_b = 1/n`` for
+    DC and Nyquist and ``2/n`` otherwise (what ``irfft`` does with the
+    other bins at 0).  Shape (n, rows, cols) float32.
+    """
+    n, rows, cols = video.shape
+    bins = np.asarray(kept, np.float64)
+    phase = 2.0 * np.pi / n * bins[:, None] * np.arange(n, dtype=np.float64)[None, :]  # (B, n)
+    cos, sin = np.cos(phase), np.sin(phase)
+    flat = video.reshape(n, -1)
+    count = len(kept)
+    there = (np.vstack([cos, -sin]).astype(np.float32) @ flat).reshape(2, count, rows, cols)  # Re, Im of X_b
+    fu = scipy.fft.fftfreq(cols).astype(np.float32)
+    fv = scipy.fft.fftfreq(rows).astype(np.float32)
+    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
+    plane = np.empty(freq_r.shape, np.float32)
+    for j, i in enumerate(kept):
+        constant = constants[i]
+        if constant is None:  # H varies in space on this plane: through its spatial DFT
+            spatial = scipy.fft.fft2(there[0, j] + 1j * there[1, j], workers=thread_budget())
+            spatial *= filter_plane(freq_n[i], float(h_n[i]), freq_r, settings, out=plane)
+            filtered = scipy.fft.ifft2(spatial, workers=thread_budget(), overwrite_x=True)
+            there[0, j], there[1, j] = filtered.real, filtered.imag
+        elif constant != 1.0:
+            there[:, j] *= np.float32(constant)
+    weight = np.where((bins == 0) | (2 * bins == n), 1.0, 2.0) / n
+    back = np.hstack([(cos * weight[:, None]).T, (-sin * weight[:, None]).T]).astype(np.float32)  # (n, 2B)
+    return (back @ there.reshape(2 * count, -1)).reshape(n, rows, cols)
 
 
 _NEGLIGIBLE = 1e-7
+
+#: the temporal DFT is taken as a matrix product of the kept frequencies only when they are at most this
+#: share of the rfft's: 2 real rows per kept frequency, times two products (there and back).  Measured at
+#: 243x480x640 (one run, load ~5): the shipped preset keeps 21 of 122 frequencies, 0.7 s CPU vs 0.9 s for
+#: rfft + irfft; Table I's filter (every harmonic) keeps 37, 1.0-1.3 s vs 1.5-2.6 s
+SPARSE_PLANE_SHARE = 0.4
 
 
 def _constant_plane(w: float, h_n: float, r_max: float, settings: FilterSettings) -> float | None:

@@ -29,12 +29,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from palpate.perception.errors import InputError
 from palpate.perception.geometry import global_phase, significant_hull, squeeze_geometry
 from palpate.perception.lockin import LockinDisplacement
 
-__all__ = ["ObjectMask", "object_mask"]
+__all__ = ["ObjectMask", "object_mask", "mean_position_mask"]
 
 #: the axial profile of :func:`_past_the_ends`: 2 px bins, each needing this many locked pixels, and the
 #: object's end where the profile first reaches 95 % of its peak (a stiff rim still strains, at a fraction of
@@ -51,6 +52,7 @@ WIDTH_MARGIN_PX = 2.0
 #: a pixel's own brightness modulation (no window, lightly smoothed) must reach this SNR for it to count
 MIN_MODULATION_SNR = 4.0
 MODULATION_SMOOTH_PX = 1.0
+
 
 #: the transition between a moving and a still texture is as wide as the LK window plus the smoothing (about
 #: 3 + 1 + 2 px): parts are eroded by this many px before their strain is judged, and a rigid part is
@@ -158,6 +160,84 @@ def _past_the_ends(inphase: np.ndarray, locked: np.ndarray, center: np.ndarray, 
             outside = (across < low - WIDTH_MARGIN_PX) | (across > high + WIDTH_MARGIN_PX)
             beyond[y[outside], x[outside]] = True
     return beyond
+
+
+#: :func:`mean_position_mask`: how far the found boundary lies past the mean position besides the motion's
+#: own swing, px.  The LK window (sigma 2 px), the pre-smoothing (1 px) and the camera's PSF spread a moving
+#: side over the still background beside it, and round the displacement profile where an end meets its jaw
+#: (so its plateau starts early, which the profile's 2-bin margin makes up for): at 0.4 px deflection, where
+#: the swing is negligible, the tune set's masks are 2-3 px too wide at the sides (bench/bench_accuracy.py
+#: --set tune, cell 197); 1.5 px is the lower end, since the spread shrinks where the background's texture
+#: is stronger than the object's
+EDGE_SPREAD_PX = 1.5
+
+#: the correction is dropped when it would leave less than this share of the mask (a thin object, e.g. a
+#: vibrating string, is all boundary: eroding it would remove it)
+MIN_KEPT_SHARE = 0.5
+
+#: the boundary's normal is the gradient of the signed distance smoothed by this much (px): a hull's
+#: corners and a ragged edge's steps would otherwise turn it pixel by pixel
+NORMAL_SMOOTH_PX = 1.5
+
+
+def _signed_distance(mask: np.ndarray) -> np.ndarray:
+    """Distance to the mask's boundary, px: > 0 inside, < 0 outside (pixel centres, +-0.5 at the boundary)."""
+    inside = ndimage.distance_transform_edt(mask)
+    outside = ndimage.distance_transform_edt(~mask)
+    return np.where(mask, inside - 0.5, 0.5 - outside)
+
+
+def mean_position_mask(mask: np.ndarray, first_harmonic: np.ndarray, axis_xy: np.ndarray,
+                       spread_px: float = EDGE_SPREAD_PX) -> np.ndarray:
+    """The object at its mean position, from the mask :func:`object_mask` finds.
+
+    Over a cycle the sides of a squeezed object bulge out and its ends move
+    in.  Motion against a still background is found wherever the object
+    ever is, so a side of the mask lies at its outermost position; the ends
+    are found where the displacement profile reaches the jaws' plateau, at
+    their innermost.  The mean position lies half a swing from each, and
+    the first harmonic's amplitude ``|D_1 . n|`` (n: the boundary's normal)
+    is that half swing for a squeeze that goes from rest to full and back.
+    The sides (normal across a) are moved in by it plus ``spread_px`` (the
+    estimator's own spread of a moving edge over a still background), the
+    ends (normal along a) out by it, boundaries between by the shares
+    ``1 - (n . a)^2`` and ``(n . a)^2``.
+
+    Parameters
+    ----------
+    mask : ndarray, shape (rows, cols), bool
+        The object as found.
+    first_harmonic : ndarray, shape (rows, cols, 2), complex
+        A smooth model of the first harmonic's displacement ``D_1``, px
+        (e.g. :meth:`palpate.perception.squeeze_model.DisplacementModel.evaluate`).
+    axis_xy : ndarray, shape (2,)
+        The squeeze axis a (unit).
+    spread_px : float
+        See :data:`EDGE_SPREAD_PX`.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols), bool
+        The corrected mask (the input when the correction would leave less
+        than :data:`MIN_KEPT_SHARE` of it).
+    """
+    mask = np.asarray(mask, bool)
+    if not np.any(mask):
+        return mask
+    distance = _signed_distance(mask)
+    gy, gx = np.gradient(ndimage.gaussian_filter(distance, NORMAL_SMOOTH_PX))
+    norm = np.hypot(gx, gy) + 1e-12
+    nx, ny = -gx / norm, -gy / norm  # outward normal of the boundary nearest each pixel
+    along = (nx * axis_xy[0] + ny * axis_xy[1]) ** 2
+    d1 = np.asarray(first_harmonic)
+    swing = np.abs(d1[..., 0] * nx + d1[..., 1] * ny)
+    swing = np.minimum(swing, float(swing[mask].max()))  # a polynomial model grows without bound outside
+    # > 0 erodes (the sides: swing and spread), < 0 grows (the ends: the swing; the plateau's own rounding is
+    # already made up for by the profile's margin, see _past_the_ends)
+    corrected = distance > (swing + spread_px) * (1.0 - along) - swing * along
+    if np.count_nonzero(corrected) < MIN_KEPT_SHARE * np.count_nonzero(mask):
+        return mask
+    return corrected
 
 
 def object_mask(

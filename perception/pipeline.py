@@ -17,20 +17,32 @@ temporal taper and CLAHE, then one of two estimators of the periodic motion
   energy above the noise floor (the energy of the amplified motion, so
   the loop's ramp of G and its threshold keep their meaning); SNR is that
   energy over the floor (noise ~ 1).
-- ``flow`` (the default): the paper's path.  The matched filter with gain G, dense flow of
-  the filtered video, its projection on the stimulus harmonics, the ROI
-  (where the unfiltered flow is periodic, then where the first harmonic is
-  coherent), p and a from the in-phase flow
+- ``flow`` (the default): the paper's path.  Detection first, from the
+  unfiltered video's own temporal spectrum: each pixel's brightness at the
+  stimulus harmonics against what noise puts there (the median of its
+  power at frequencies between the harmonics) and against the energy at
+  every other frequency (:func:`palpate.perception.lockin.harmonic_images`);
+  where that is locally phase-locked is the periodic region, and it decides
+  ``periodic``.  Then the matched filter with gain G, dense flow of the
+  filtered video on that region plus a margin only (the whole frame when
+  nothing is periodic), its projection on the stimulus harmonics, the ROI
+  (where the first harmonic is coherent), p and a from the in-phase flow
   (:mod:`palpate.perception.geometry`), nu cycle-averaged.
 
 Both report the paper's per-frame statistics beside their nu: the flow of the
 matched-filtered video, decomposed about p and a over the object (the four
 fields of Fig. 4, their per-frame means of Fig. 8, ``nu_per_frame`` by
 eq. 7), which also feed Figs 5-9.  With the flow estimator E and SNR are
-reported twice: ``energy``/``snr`` of the filtered flow (what grows with G)
-and ``detection_energy``/``detection_snr`` of the unfiltered flow at reduced
-resolution, which decide ``periodic`` (the filter makes even noise look
-periodic); with the lock-in both pairs are the lock-in's.
+reported twice: ``energy``/``snr`` of the filtered flow (what grows with G),
+and ``detection_snr``, the unfiltered brightness's phase-locked SNR over the
+region (noise ~ 1, ``snr_noise_floor`` 1), which decides ``periodic`` (the
+filter makes even noise look periodic), with ``detection_energy`` = E / G^2;
+with the lock-in both pairs are the lock-in's.
+
+Flow is estimated where the object is: the result's flow and confidence
+keep the full frame size, with flow 0 and confidence 0 outside the crop
+(``flow_region``), so every pixel there is "not confident" and no statistic
+counts it.
 
 When the motion is not periodic at the given period, ``periodic`` is False
 and nu is None: no ratio is invented from noise.
@@ -45,6 +57,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field, replace
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -56,9 +69,9 @@ from palpate.perception import geometry
 from palpate.perception.decomposition import unit_fields
 from palpate.perception.errors import InputError
 from palpate.perception.flow import FLOW_BACKENDS, FlowField, estimate_flow
-from palpate.perception.lockin import lockin_displacement
+from palpate.perception.lockin import QUANTIZATION_VARIANCE, harmonic_images, lockin_displacement
 from palpate.perception.matched_filter import FilterSettings, matched_filter
-from palpate.perception.object_mask import object_mask
+from palpate.perception.object_mask import mean_position_mask, object_mask
 from palpate.perception.preprocess import clahe, temporal_taper, whole_cycle_length
 from palpate.perception.statistics import (
     FrameStatistics,
@@ -101,6 +114,27 @@ ESTIMATORS = ("lockin", "flow")
 #: about one flow window; anything smaller is a few noisy pixels, and the whole frame is used instead
 MIN_REGION_PX = 16
 
+#: detection (paper's path): ``periodic`` also needs the stimulus harmonics to hold more brightness energy
+#: per degree of freedom than the rest of the temporal spectrum (1: as much).  Motion at another period puts
+#: its energy beside the harmonics, where the median noise floor ignores it by design (and where a line
+#: close to a harmonic leaks into it); this share counts it.  Pure noise gives ~1, and is refused by the
+#: phase-locked SNR over the noise floor (``min_snr_over_floor``) instead; measured: 0.17-0.52 for squeezes
+#: and breathing analysed at another period, 1.8-640 for the periodic test clips (README)
+MIN_LOCKED_SHARE = 1.0
+
+#: the crop the filtered video's flow is estimated on: the detected ROI grown by this many flow windows
+#: (Gaussian sigma of LK, or the patch/window of the other backends) on each side, plus
+#: ``CROP_EXTRA_PX``.  The flow of a pixel depends on the frames within ~3 windows around it (a Gaussian
+#: window keeps 0.1 % of its weight beyond 3 sigma), so the ROI's flow does not see the crop's edge; the
+#: coherent region the ROI is refined to spreads by about one window beyond the moving texture, and stays
+#: inside.  Motion itself needs no extra margin: the detected region is where the brightness changes,
+#: which already spans the whole path of the moving texture.
+CROP_MARGIN_WINDOWS = 3.0
+#: ...plus the detection map's smoothing (2 px) and the hull joining its parts, rounded up
+CROP_EXTRA_PX = 8
+#: the flow window of backends without a ``sigma`` (DIS patch 8 px, Farneback ``winsize`` 15 px / 2), px
+OTHER_FLOW_WINDOW_PX = 8.0
+
 #: the DIS and Farneback backends quantise frames to 8 bits: the grey range mapped onto 0..255 runs between
 #: these percentiles of the video (0.1 and 99.9: a few saturated or dead pixels do not squeeze the range)...
 GREY_RANGE_PERCENTILES = (0.1, 99.9)
@@ -127,6 +161,11 @@ class AnalysisSettings(Validated):
         and the figures, on that mask and geometry.
     apply_filter : bool
         False analyses the raw video (for comparisons).
+    crop_flow : bool
+        Estimate the filtered video's flow (and everything after it) on the
+        periodic region (or the given ROI) plus a margin only
+        (:data:`CROP_MARGIN_WINDOWS`); False: on the whole frame (for
+        comparisons; the results agree within the tests' stated tolerances).
     flow : str
         Flow backend name (see :data:`palpate.perception.flow.FLOW_BACKENDS`).
     flow_params : dict
@@ -151,17 +190,25 @@ class AnalysisSettings(Validated):
         None: all below Nyquist.  Default 3: the stimulus is a sinusoid and
         every extra harmonic adds noise (and picks up codec artefacts).
     detection_scale : float
-        Resolution (relative) of the unfiltered flow used for detection.
+        Paper's path: resolution (relative) of the unfiltered video's flow
+        asked when the brightness alone is not phase-locked enough to call
+        the motion periodic (small, low-contrast motion, short clips).
     min_snr : float
-        The flow is periodic only when the detection SNR reaches this and
+        ...and that flow is periodic when its detection SNR reaches this and
     min_snr_over_floor : float
-        this many times its white-noise floor (``2K / (n - 1 - 2K)``)...
+        this many times its white-noise floor (``2K / (n - 1 - 2K)``).
+        Paper's path: first, periodic when the unfiltered brightness's
+        phase-locked SNR over its noise floor (noise ~ 1), over the periodic
+        region (or the given ROI and the flow's reach around it), reaches
+        this and the harmonics hold at least :data:`MIN_LOCKED_SHARE` of the
+        rest of the spectrum per degree of freedom; when not, the unfiltered
+        flow decides (``detection_scale``, ``min_snr``); and in both cases...
         (lock-in: periodic when its SNR over the floor reaches this)
     min_energy_per_gain2 : float
         ...and E / G^2 reaches this, px^2/frame^2.
     roi_min_snr : float
         Automatic ROI when no motion is coherent (see ``roi_coherent_snr``):
-        per-pixel harmonic energy of the unfiltered flow over its noise share.
+        per-pixel (smoothed) phase-locked brightness SNR over its noise floor.
     roi_min_fraction : float
         Automatic ROI: share of the 99th percentile of harmonic energy.
     roi_coherent_snr : float
@@ -199,6 +246,7 @@ class AnalysisSettings(Validated):
     filter: FilterSettings = field(default_factory=FilterSettings)
     estimator: str = field(default="flow", metadata={"choices": ESTIMATORS})
     apply_filter: bool = True
+    crop_flow: bool = True
     flow: str = field(default="lk", metadata={"choices": tuple(FLOW_BACKENDS)})
     flow_params: dict[str, Any] = field(default_factory=dict)
     informed_init: bool = False
@@ -289,6 +337,10 @@ class AnalysisResult:
     magnitudes and energies are in px of the given frames; the arrays
     (``mask``, ``frame_stats``, ``video`` ... ``harmonics``) are at the
     analysis resolution, ``analysis_scale`` times the given one.
+    ``flow_region`` ``(x, y, w, h)`` (px of the analysed frames) is the crop
+    the filtered video's flow was estimated on (None: the whole frame);
+    ``flow`` and ``harmonics`` keep the full frame size, 0 outside it
+    (confidence 0: no information), so the mask never leaves it.
     """
 
     periodic: bool
@@ -324,6 +376,7 @@ class AnalysisResult:
     harmonics: HarmonicFit = field(repr=False)
     analysis_scale: float = 1.0
     estimator: str = "flow"
+    flow_region: tuple[int, int, int, int] | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""
@@ -450,16 +503,17 @@ def analyze_video(
     start = clock()
     filtered = matched_filter(prepared, period, settings.filter, gain=g) if settings.apply_filter else prepared
     timings["filter"] = clock() - start
-    start = clock()
-    flow_params = _flow_params(filtered, settings)
-    flow = estimate_flow(filtered, settings.flow, informed_init=settings.informed_init, **flow_params)
-    timings["flow"] = clock() - start
     shape = clip.shape[1:]
     closing = None if stimulus_phase_rad is None else geometry.closing_phase(stimulus_phase_rad, period)
     if settings.estimator == "lockin":
         found = _lockin_findings(prepared, period, settings, roi, closing, timings)
+        start = clock()  # the paper's per-frame flow, on the object (or the given ROI) only
+        flow_region = _crop(found.roi, shape, settings) if found.periodic or roi is not None else None
+        flow = _filtered_flow(filtered, settings, flow_region)
+        timings["flow"] = clock() - start
     else:
-        found = _flow_findings(prepared, filtered, flow, period, g, settings, roi, closing, timings, detection_cache)
+        found, flow, flow_region = _flow_findings(prepared, filtered, period, g, settings, roi, closing, timings,
+                                                  detection_cache)
     start = clock()
     notes = found.notes
     mask, roi = found.mask, found.roi
@@ -520,6 +574,7 @@ def analyze_video(
         flow=flow,
         harmonics=found.fit,
         estimator=settings.estimator,
+        flow_region=flow_region,
     )
 
 
@@ -596,6 +651,7 @@ def _lockin_findings(
     fit = lockin.flow_fit()
     found = object_mask(lockin, min_snr=settings.mask_min_snr)
     trusted = found.modulated
+    given_roi = roi is not None
     if roi is not None:  # the ROI says where to look; the object is what moves in it
         mask = geometry.roi_mask(shape, roi)
         if np.count_nonzero(mask & found.mask) >= MIN_REGION_PX:
@@ -622,9 +678,15 @@ def _lockin_findings(
                                            stride=2 if inner.sum() > MODEL_STRIDE_ABOVE_PX else 1)
             model_fit = lockin.flow_fit(model.evaluate(shape, mask))
         except InputError as exc:
+            model = None
             notes.append(f"no smooth squeeze model ({exc}): nu from the per-pixel displacement")
             metric = geometry.structure_metric(lockin.mean, settings.lockin_sigma_px)
         center, axis, confident, source = _squeeze_geometry(model_fit.amplitude(1), mask, metric, closing, roi, notes)
+        if model is not None and not given_roi:
+            # nu over the object at its mean position, not over the envelope of its motion
+            mask = mean_position_mask(mask, model.evaluate(shape)[0], axis)
+            model_fit = lockin.flow_fit(model.evaluate(shape, mask))
+            roi = geometry.mask_bounding_box(mask)
     timings["geometry"] = time.perf_counter() - start
     return _Findings(mask, tuple(int(v) for v in roi), periodic, energy, True, snr, energy, snr, 1.0,
                      center, axis, confident, source, fit, model_fit, notes)
@@ -656,7 +718,6 @@ def _weighted_energy(fit: HarmonicFit, mask: np.ndarray, precision: np.ndarray) 
 def _flow_findings(
     prepared: np.ndarray,
     filtered: np.ndarray,
-    flow: FlowField,
     period: float,
     g: float,
     settings: AnalysisSettings,
@@ -664,34 +725,70 @@ def _flow_findings(
     closing: float | None,
     timings: dict[str, float],
     detection_cache: DetectionCache | None = None,
-) -> _Findings:
-    """The paper's path: harmonics of the filtered video's flow; detection on the unfiltered flow."""
+) -> tuple[_Findings, FlowField, tuple[int, int, int, int] | None]:
+    """The paper's path: detection from the video's spectrum, then the filtered video's flow on the object.
+
+    Returns the findings, the flow (full frame size, 0 outside the crop) and
+    the crop ``(x, y, w, h)`` it was estimated on (None: the whole frame).
+    """
     start = time.perf_counter()
-    fit = fit_harmonics(flow.flow, period, settings.n_harmonics)
     shape = prepared.shape[1:]
-    confident = flow.confidence.mean(axis=0) >= settings.min_confidence
     notes: list[str] = []
-    timings["harmonics"] = time.perf_counter() - start
-    start = time.perf_counter()
-    if not settings.apply_filter:
-        detection = _energy_maps(fit)
-    elif detection_cache is not None:
+    if detection_cache is not None:
         detection = detection_cache.maps_for(prepared, period, settings)
     else:
         detection = _detect(prepared, period, settings)
+    given_roi = roi is not None
+    region = detection.region
+    if given_roi:
+        # periodic is decided where the brightness the ROI's flow sees is phase-locked: the flow of a pixel
+        # depends on the frames within the flow's margin around it, so a textureless inside (a cup's liquid)
+        # moved by its edges is judged by those edges, as its flow is
+        look = geometry.roi_mask(shape, _grown(roi, shape, settings))
+        inside = region & look
+        judged = inside if np.count_nonzero(inside) >= MIN_REGION_PX else look
+        found_region = True
+    else:
+        found_region = np.count_nonzero(region) >= MIN_REGION_PX
+        judged = region if found_region else np.ones(shape, bool)
+    detection_snr, locked_share = detection.snr_over(judged)
+    locked = found_region and detection_snr >= settings.min_snr_over_floor and locked_share >= MIN_LOCKED_SHARE
+    snr_floor = 1.0
+    if not locked:
+        # the brightness alone does not show it: ask the unfiltered flow, which pools a window of pixels per
+        # estimate (small or low-contrast motion, and short clips, where few frequencies estimate the floor);
+        # the brightness's locked share over the flow's region must still hold (the flow's harmonics also
+        # take in leakage from strong motion at another period)
+        maps = detection_cache.flow_maps_for(prepared, period, settings) if detection_cache is not None else \
+            _flow_detection(prepared, period, settings)
+        flow_region = geometry.periodic_region(maps.harmonic, maps.residual, dof_ratio=maps.dof_ratio,
+                                               min_snr=settings.roi_min_snr, min_fraction=settings.roi_min_fraction)
+        judged = geometry.roi_mask(shape, roi) if given_roi else flow_region
+        if np.count_nonzero(judged) >= MIN_REGION_PX:
+            noise = float(maps.residual[judged].mean())
+            flow_snr = float(maps.harmonic[judged].mean()) / noise if noise > 0 else math.inf
+            _, share_there = detection.snr_over(judged)
+            if (flow_snr >= max(settings.min_snr, settings.min_snr_over_floor * maps.dof_ratio)
+                    and share_there >= MIN_LOCKED_SHARE):
+                locked, region, detection_snr, snr_floor = True, flow_region, flow_snr, maps.dof_ratio
     timings["detection"] = time.perf_counter() - start
     start = time.perf_counter()
-    given_roi = roi is not None
-    amplitude = fit.amplitude(1)
-    if roi is None:  # first where the unfiltered flow is periodic: that decides ``periodic``
-        region = geometry.periodic_region(
-            detection.harmonic,
-            detection.residual,
-            dof_ratio=detection.dof_ratio,
-            min_snr=settings.roi_min_snr,
-            min_fraction=settings.roi_min_fraction,
-        )
-        region &= confident
+    crop = None
+    if given_roi:
+        crop = _crop(roi, shape, settings)
+    elif locked:
+        crop = _crop(geometry.mask_bounding_box(region), shape, settings)
+    flow = _filtered_flow(filtered, settings, crop)
+    timings["flow"] = time.perf_counter() - start
+    start = time.perf_counter()
+    fit = fit_harmonics(flow.flow, period, settings.n_harmonics, region=crop)
+    box = _box(crop, shape)
+    confident = np.zeros(shape, bool)
+    confident[box] = flow.confidence[(slice(None), *box)].mean(axis=0) >= settings.min_confidence
+    timings["harmonics"] = time.perf_counter() - start
+    start = time.perf_counter()
+    if not given_roi:  # first where the unfiltered video is phase-locked
+        region = region & confident
         if region.sum() < MIN_REGION_PX:
             notes.append("no periodic region found: ROI is the whole frame")
             roi = (0, 0, shape[1], shape[0])
@@ -703,31 +800,72 @@ def _flow_findings(
         mask = geometry.roi_mask(shape, roi) & confident
     if not np.any(mask):
         raise InputError(f"no pixel of the ROI {roi} has flow confidence >= {settings.min_confidence}")
-    detection_energy = float(detection.harmonic[mask].mean())
-    detection_noise = float(detection.residual[mask].mean())
-    detection_snr = detection_energy / detection_noise if detection_noise > 0 else math.inf
     energy, _ = periodic_energy(fit, mask)
-    periodic = (
-        detection_snr >= max(settings.min_snr, settings.min_snr_over_floor * detection.dof_ratio)
-        and energy / g**2 >= settings.min_energy_per_gain2
-    )
+    amplified = g**2 if settings.apply_filter else 1.0  # without the filter G amplifies nothing
+    periodic = locked and energy / amplified >= settings.min_energy_per_gain2
+    amplitude = fit.amplitude(1)[box]  # the crop's first harmonic, (h, w, 2) complex
     if periodic and not given_roi:  # then the ROI is where that motion is coherent (the whole object and jaws)
-        coherent = geometry.coherent_region(
+        coherent = np.zeros(shape, bool)
+        coherent[box] = geometry.coherent_region(
             amplitude, min_snr=settings.roi_coherent_snr, min_fraction=settings.roi_min_fraction
-        ) & confident
+        ) & confident[box]
         if coherent.sum() >= MIN_REGION_PX:
             mask = coherent
             roi = geometry.mask_bounding_box(coherent)
             notes = [n for n in notes if not n.startswith("no periodic region found")]
     energy, snr = periodic_energy(fit, mask)
     center, axis, axis_confident, axis_source = _roi_center(roi), np.array([0.0, 1.0]), False, "default (vertical)"
-    if periodic:
+    if periodic:  # p and a on the crop, back in the frame's px
+        x0, y0 = box[1].start, box[0].start
+        rx, ry, rw, rh = roi
+        metric = _structure_metric(filtered[(slice(None), *box)], settings)
         center, axis, axis_confident, axis_source = _squeeze_geometry(
-            amplitude, mask, _structure_metric(filtered, settings), closing, roi, notes
+            amplitude, mask[box], metric, closing, (rx - x0, ry - y0, rw, rh), notes
         )
+        center = np.asarray(center, np.float64) + (x0, y0)
     timings["geometry"] = time.perf_counter() - start
-    return _Findings(mask, tuple(int(v) for v in roi), periodic, energy, False, snr, detection_energy, detection_snr,
-                     detection.dof_ratio, center, axis, axis_confident, axis_source, fit, fit, notes)
+    found = _Findings(mask, tuple(int(v) for v in roi), periodic, energy, False, snr, energy / amplified, detection_snr,
+                      snr_floor, center, axis, axis_confident, axis_source, fit, fit, notes)
+    return found, flow, crop
+
+
+def _box(crop: tuple[int, int, int, int] | None, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """(rows, cols) slices of a crop ``(x, y, w, h)``; the whole frame for None."""
+    if crop is None:
+        return slice(0, shape[0]), slice(0, shape[1])
+    x, y, w, h = crop
+    return slice(y, y + h), slice(x, x + w)
+
+
+def _grown(roi: tuple[int, int, int, int], shape: tuple[int, int],
+           settings: AnalysisSettings) -> tuple[int, int, int, int]:
+    """The ROI grown by the flow's margin (:data:`CROP_MARGIN_WINDOWS`), clipped to the frame; ``(x, y, w, h)``."""
+    window = float(settings.flow_params.get("sigma", 8.0)) if settings.flow == "lk" else OTHER_FLOW_WINDOW_PX
+    margin = int(math.ceil(CROP_MARGIN_WINDOWS * window)) + CROP_EXTRA_PX
+    rows, cols = shape
+    x, y, w, h = (int(v) for v in roi)
+    x0, y0 = max(0, x - margin), max(0, y - margin)
+    x1, y1 = min(cols, x + w + margin), min(rows, y + h + margin)
+    return x0, y0, x1 - x0, y1 - y0
+
+
+def _crop(roi: tuple[int, int, int, int], shape: tuple[int, int],
+          settings: AnalysisSettings) -> tuple[int, int, int, int] | None:
+    """The crop the flow is estimated on: the ROI :func:`_grown` by the flow's margin.
+
+    None for the whole frame (``settings.crop_flow`` off, or a margin that reaches every edge).
+    """
+    if not settings.crop_flow:
+        return None
+    grown = _grown(roi, shape, settings)
+    return None if grown == (0, 0, shape[1], shape[0]) else grown
+
+
+def _filtered_flow(filtered: np.ndarray, settings: AnalysisSettings,
+                   crop: tuple[int, int, int, int] | None) -> FlowField:
+    """The filtered video's flow on ``crop`` (None: the whole frame), full frame size, 0 outside."""
+    params = _flow_params(filtered, settings)
+    return estimate_flow(filtered, settings.flow, informed_init=settings.informed_init, region=crop, **params)
 
 
 def _resize_frames(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -797,33 +935,49 @@ def _analyze_resized(
 
 
 @dataclass
-class _EnergyMaps:
-    """Per-pixel harmonic and residual flow energy (px^2/frame^2, (rows, cols)) and the noise share."""
+class _Detection:
+    """The unfiltered video's brightness at the stimulus harmonics, per pixel, and where it is phase-locked.
+
+    ``harmonic``: mean square of each pixel's periodic part (K harmonics),
+    ``floor``: what noise alone puts at K harmonics (the median power of
+    the noise frequencies, :func:`palpate.perception.lockin.noise_frequencies`),
+    ``residual``: mean square of everything else that varies; grey^2,
+    shape (rows, cols).  ``dof_ratio`` = 2K / (n - 1 - 2K);
+    ``region`` (rows, cols) bool: the locally phase-locked pixels.
+    """
 
     harmonic: np.ndarray
+    floor: np.ndarray
     residual: np.ndarray
     dof_ratio: float
+    region: np.ndarray
 
-
-def _energy_maps(fit: HarmonicFit) -> _EnergyMaps:
-    return _EnergyMaps(fit.harmonic_energy().sum(axis=-1), fit.residual_energy.sum(axis=-1), fit.dof_ratio)
+    def snr_over(self, mask: np.ndarray) -> tuple[float, float]:
+        """Over ``mask``: the phase-locked SNR (noise ~ 1) and the locked share (:data:`MIN_LOCKED_SHARE`)."""
+        harmonic = float(self.harmonic[mask].sum(dtype=np.float64))
+        floor = float(self.floor[mask].sum(dtype=np.float64))
+        rest = float(self.residual[mask].sum(dtype=np.float64)) * self.dof_ratio
+        snr = harmonic / floor if floor > 0 else (math.inf if harmonic > 0 else 0.0)
+        share = harmonic / rest if rest > 0 else (math.inf if harmonic > 0 else 0.0)
+        return snr, share
 
 
 class DetectionCache:
-    """The paper's path's detection maps of one clip, kept while the clip is analysed at several gains.
+    """The paper's path's detection of one clip, kept while the clip is analysed at several gains.
 
-    Detection (the ROI and ``periodic``) uses the flow of the *unfiltered*
-    video, which G does not change; the loop analyses each window at every
-    gain its ramp tries, so it passes one cache per window and that flow is
-    computed once.  The maps are reused only for the same frames (shape and a
-    sample of grey levels), period and settings apart from the gain; anything
-    else recomputes them.
+    Detection (the ROI and ``periodic``) uses the temporal spectrum of the
+    *unfiltered* video, which G does not change; the loop analyses each
+    window at every gain its ramp tries, so it passes one cache per window
+    and the spectrum is taken once (and the unfiltered flow, when its second
+    opinion is asked).  Both are reused only for the same frames
+    (shape and a sample of grey levels), period and settings apart from the
+    gain; anything else recomputes it.
     """
 
     def __init__(self) -> None:
-        self._key: tuple[Any, ...] | None = None
-        self._maps: _EnergyMaps | None = None
-        self.computed = 0  # how many times the detection flow ran (a check on the reuse)
+        self._kept: dict[str, tuple[tuple[Any, ...], Any]] = {}  # what -> (the clip's key, its maps)
+        self.computed = 0  # how many times the detection ran (a check on the reuse)
+        self.flow_computed = 0  # how many times the unfiltered flow's second opinion ran
 
     @staticmethod
     def _key_of(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> tuple[Any, ...]:
@@ -831,21 +985,43 @@ class DetectionCache:
         ungained = replace(settings, filter=replace(settings.filter, gain=1.0))
         return prepared.shape, float(np.float64(sample.sum())), float(period), repr(ungained)
 
-    def maps_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _EnergyMaps:
-        """The detection maps of ``prepared`` (computed now unless this clip's are kept)."""
+    def _kept_or_computed(self, what: str, compute: Callable[[np.ndarray, float, AnalysisSettings], Any],
+                          prepared: np.ndarray, period: float, settings: AnalysisSettings) -> Any:
         key = self._key_of(prepared, period, settings)
-        if self._maps is None or key != self._key:
-            self._maps, self._key = _detect(prepared, period, settings), key
-            self.computed += 1
-        return self._maps
+        kept = self._kept.get(what)
+        if kept is None or kept[0] != key:
+            kept = self._kept[what] = (key, compute(prepared, period, settings))
+            if what == "detection":
+                self.computed += 1
+            else:
+                self.flow_computed += 1
+        return kept[1]
+
+    def maps_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _Detection:
+        """The detection of ``prepared`` (computed now unless this clip's is kept)."""
+        return self._kept_or_computed("detection", _detect, prepared, period, settings)
+
+    def flow_maps_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _FlowEnergy:
+        """The unfiltered flow's energy maps of ``prepared`` (:func:`_flow_detection`), kept likewise."""
+        return self._kept_or_computed("flow", _flow_detection, prepared, period, settings)
 
 
-def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _EnergyMaps:
-    """Energy maps of the flow of the *unfiltered* video, at ``detection_scale``, resized to full frames.
+@dataclass
+class _FlowEnergy:
+    """Per-pixel harmonic and residual energy of the unfiltered flow (px^2/frame^2, (rows, cols)), noise share."""
 
-    The matched filter removes the non-harmonic frequencies a SNR compares
-    against, so flow of the filtered video looks periodic even for pure
-    noise; detection (ROI, ``periodic``) uses the unfiltered flow instead.
+    harmonic: np.ndarray
+    residual: np.ndarray
+    dof_ratio: float
+
+
+def _flow_detection(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _FlowEnergy:
+    """Energy maps of the *unfiltered* video's flow at ``detection_scale``, resized to full frames.
+
+    The second opinion when the brightness is not phase-locked enough
+    (:func:`_detect`): a flow estimate pools its window's pixels, so it
+    finds small or low-contrast periodic motion the per-pixel brightness
+    misses.  The unfiltered video, as the filter would make noise periodic.
     """
     n, rows, cols = prepared.shape
     scale = settings.detection_scale
@@ -853,13 +1029,63 @@ def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> 
     if scale < 1.0:
         small = _resize_frames(prepared, (max(8, round(cols * scale)), max(8, round(rows * scale))))
     flow = estimate_flow(small, settings.flow, **_flow_params(small, settings))
-    maps = _energy_maps(fit_harmonics(flow.flow, period, settings.n_harmonics))
+    fit = fit_harmonics(flow.flow, period, settings.n_harmonics)
+    harmonic, residual = fit.harmonic_energy().sum(axis=-1), fit.residual_energy.sum(axis=-1)
     if scale < 1.0:
         # flow scales with the image: energies by (1/scale)^2 in px^2/frame^2 of the full frame
         factor = (cols / small.shape[2]) * (rows / small.shape[1])
-        maps.harmonic = cv2.resize(maps.harmonic.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
-        maps.residual = cv2.resize(maps.residual.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
-    return maps
+        harmonic = cv2.resize(harmonic.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
+        residual = cv2.resize(residual.astype(np.float32), (cols, rows), interpolation=cv2.INTER_LINEAR) * factor
+    return _FlowEnergy(harmonic, residual, fit.dof_ratio)
+
+
+def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _Detection:
+    """Where the *unfiltered* video's brightness is phase-locked to the stimulus, from its temporal spectrum.
+
+    The matched filter removes the non-harmonic frequencies a SNR compares
+    against, so the filtered video looks periodic even for pure noise;
+    detection (ROI, ``periodic``) uses the unfiltered frames' spectrum
+    instead: :func:`~palpate.perception.lockin.harmonic_images` (one
+    projection of every pixel's time series on the harmonics and on noise
+    frequencies) and each pixel's variance.  The region is where the
+    smoothed harmonic power exceeds ``roi_min_snr`` times the noise floor
+    (:func:`~palpate.perception.geometry.periodic_region`).
+    """
+    n = prepared.shape[0]
+    k = min(settings.n_harmonics or default_harmonics(period), default_harmonics(period))  # below Nyquist only
+    images = harmonic_images(prepared, period, k)
+    harmonic = 0.5 * (np.abs(images.coefficients) ** 2).sum(axis=0)  # mean square of the periodic part
+    if images.noise.shape[0]:
+        per_frequency = np.median(np.abs(images.noise) ** 2, axis=0) / math.log(2.0)  # median of an exponential
+    else:
+        per_frequency = np.zeros(harmonic.shape, np.float32)
+    # |C|^2 of white noise is 4 var / n: quantization is the least noise there is (a noise-free still pixel)
+    floor = 0.5 * k * np.maximum(per_frequency, QUANTIZATION_VARIANCE * 4.0 / n)
+    residual = np.maximum(_variance(prepared) - harmonic, QUANTIZATION_VARIANCE)
+    dof_ratio = 2 * k / max(n - 1 - 2 * k, 1)
+    region = geometry.periodic_region(harmonic, floor, dof_ratio=1.0, min_snr=settings.roi_min_snr,
+                                      min_fraction=settings.roi_min_fraction)
+    return _Detection(harmonic.astype(np.float32), floor.astype(np.float32), residual.astype(np.float32),
+                      dof_ratio, region)
+
+
+#: frames per block of the variance pass (one bounded float32 temporary per block)
+VARIANCE_CHUNK_FRAMES = 32
+
+
+def _variance(video: np.ndarray) -> np.ndarray:
+    """Each pixel's variance over time, (rows, cols) float64, in one pass (about the first frame: no cancellation)."""
+    n = video.shape[0]
+    reference = np.asarray(video[0], np.float32).reshape(-1)
+    total = np.zeros(reference.size, np.float64)
+    squares = np.zeros(reference.size, np.float64)
+    for start in range(0, n, VARIANCE_CHUNK_FRAMES):
+        chunk = np.asarray(video[start : start + VARIANCE_CHUNK_FRAMES], np.float32).reshape(-1, reference.size)
+        chunk = chunk - reference
+        total += chunk.sum(axis=0, dtype=np.float64)
+        squares += np.einsum("ij,ij->j", chunk, chunk)
+    mean = total / n
+    return np.maximum(squares / n - mean * mean, 0.0).reshape(video.shape[1:])
 
 
 def _flow_params(video: np.ndarray, settings: AnalysisSettings) -> dict[str, Any]:
@@ -878,7 +1104,7 @@ def _structure_metric(filtered: np.ndarray, settings: AnalysisSettings) -> np.nd
     window = settings.geometry_window_px
     if window is None:
         window = float(settings.flow_params.get("sigma", 8.0)) if settings.flow == "lk" else 4.0
-    return geometry.structure_metric(filtered.mean(axis=0), window)
+    return geometry.structure_metric(filtered.mean(axis=0, dtype=np.float64), window)
 
 
 def _roi_center(roi: tuple[int, int, int, int]) -> np.ndarray:

@@ -19,12 +19,15 @@ E is in px^2/frame^2; SNR is dimensionless.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from palpate.perception.decomposition import COMPONENTS, UnitFields
 from palpate.perception.errors import InputError
+from palpate.threads import thread_budget
 
 __all__ = [
     "default_harmonics",
@@ -111,7 +114,10 @@ class HarmonicFit:
         return 2 * self.n_harmonics / max(self.n_samples - 1 - 2 * self.n_harmonics, 1)
 
 
-def fit_harmonics(signal: np.ndarray, period_frames: float, n_harmonics: int | None = None) -> HarmonicFit:
+def fit_harmonics(
+    signal: np.ndarray, period_frames: float, n_harmonics: int | None = None, *,
+    region: tuple[int, int, int, int] | None = None,
+) -> HarmonicFit:
     """Project ``signal`` (time on axis 0) on the harmonics ``k/T``, ``k = 1..K``.
 
     Parameters
@@ -122,6 +128,10 @@ def fit_harmonics(signal: np.ndarray, period_frames: float, n_harmonics: int | N
         T in frames, any value >= 2.
     n_harmonics : int, optional
         K; default :func:`default_harmonics`.
+    region : (x, y, w, h), optional
+        Fit only these columns ``x .. x+w-1`` and rows ``y .. y+h-1`` of a
+        ``(n, rows, cols, ...)`` signal, px; the coefficients and energies
+        are 0 elsewhere (the flow estimated on a crop is 0 there).
 
     Returns
     -------
@@ -135,17 +145,42 @@ def fit_harmonics(signal: np.ndarray, period_frames: float, n_harmonics: int | N
     design = harmonic_design(n, period_frames, k)
     dtype = np.float32 if y.dtype == np.float32 else np.float64
     projector = np.linalg.pinv(design).astype(dtype)
-    flat = y.reshape(n, -1)
-    coefficients = projector @ flat
-    mean = flat.mean(axis=0, dtype=np.float64)
-    total = np.einsum("ij,ij->j", flat, flat, dtype=np.float64) / n - mean**2
+    if region is None:
+        coefficients, total = _project(projector, y.reshape(n, -1))
+        coefficients, total = coefficients.reshape((2 * k,) + y.shape[1:]), total.reshape(y.shape[1:])
+    else:
+        x0, y0, w, h = (int(v) for v in region)
+        coefficients = np.zeros((2 * k,) + y.shape[1:], dtype)
+        total = np.zeros(y.shape[1:], np.float64)
+        step = max(1, REGION_BLOCK_VALUES // max(1, n * w * int(np.prod(y.shape[3:], dtype=np.int64))))
+        for r0 in range(y0, y0 + h, step):  # a block of rows at a time: one bounded copy of the crop each
+            r1 = min(r0 + step, y0 + h)
+            block = y[:, r0:r1, x0 : x0 + w]
+            flat = np.array(block.reshape(n, -1), copy=True)  # the one bounded copy of this block
+            coefficients[:, r0:r1, x0 : x0 + w] = (projector @ flat).reshape((2 * k,) + block.shape[1:])
+            flat -= flat.mean(axis=0, dtype=np.float64).astype(flat.dtype)  # deviations, in place
+            total[r0:r1, x0 : x0 + w] = (np.einsum("ij,ij->j", flat, flat) / n).reshape(block.shape[1:])
     return HarmonicFit(
-        coefficients=coefficients.reshape((2 * k,) + y.shape[1:]),
+        coefficients=coefficients,
         gram=design.T @ design / n,
-        total_energy=np.maximum(total, 0.0).reshape(y.shape[1:]),
+        total_energy=total,
         period_frames=float(period_frames),
         n_samples=n,
     )
+
+
+#: a region's signal is projected in blocks of rows holding about this many values (32 MB of float32: a
+#: bounded copy; much smaller blocks make the products too thin to be fast)
+REGION_BLOCK_VALUES = 8_000_000
+
+
+def _project(projector: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients ``projector @ flat`` (2K, m) and the variance over time of each column (m,), float64."""
+    n = flat.shape[0]
+    coefficients = projector @ flat
+    mean = flat.mean(axis=0, dtype=np.float64)
+    total = np.einsum("ij,ij->j", flat, flat, dtype=np.float64) / n - mean**2
+    return coefficients, np.maximum(total, 0.0)
 
 
 @dataclass
@@ -192,21 +227,45 @@ def frame_statistics(flow: np.ndarray, fields: UnitFields, mask: np.ndarray) -> 
     """
     if not np.any(mask):
         raise InputError("frame_statistics: the mask is empty")
-    rows, cols = np.nonzero(mask)
-    u = flow[:, rows, cols, 0].astype(np.float32, copy=False)  # (n, m)
-    v = flow[:, rows, cols, 1].astype(np.float32, copy=False)
-    count = float(len(rows))
-    signed, absolute = {}, {}
-    part = np.empty_like(u)
-    for name, f in fields.as_dict().items():
-        fx, fy = f[rows, cols, 0], f[rows, cols, 1]
-        np.multiply(u, fx, out=part)
-        part += v * fy
-        signed[name] = part.sum(axis=1, dtype=np.float64) / count
-        np.abs(part, out=part)
-        absolute[name] = part.sum(axis=1, dtype=np.float64) / count
-    np.hypot(u, v, out=part)
-    return FrameStatistics(signed=signed, absolute=absolute, total_abs=part.sum(axis=1, dtype=np.float64) / count)
+    index = np.flatnonzero(mask)  # flat pixel indices: np.take gathers ~10x faster than a boolean mask
+    count = float(index.size)
+    named = fields.as_dict()
+    unit = {name: (np.ascontiguousarray(f.reshape(-1, 2)[index, 0], np.float32),
+                   np.ascontiguousarray(f.reshape(-1, 2)[index, 1], np.float32)) for name, f in named.items()}
+    n = flow.shape[0]
+    signed = {name: np.empty(n) for name in named}
+    absolute = {name: np.empty(n) for name in named}
+    total_abs = np.empty(n)
+
+    def frames(start: int, stop: int) -> None:
+        part, other = np.empty(index.size, np.float32), np.empty(index.size, np.float32)
+        for t in range(start, stop):
+            uv = np.take(flow[t].reshape(-1, 2), index, axis=0)  # (m, 2): one gather per frame, no (n, m) copy
+            u = np.ascontiguousarray(uv[:, 0], np.float32)
+            v = np.ascontiguousarray(uv[:, 1], np.float32)
+            for name, (fx, fy) in unit.items():
+                np.multiply(u, fx, out=part)
+                np.multiply(v, fy, out=other)
+                part += other
+                signed[name][t] = float(part.sum(dtype=np.float64)) / count
+                absolute[name][t] = cv2.norm(part, cv2.NORM_L1) / count
+            np.multiply(u, u, out=part)
+            np.multiply(v, v, out=other)
+            part += other
+            total_abs[t] = float(np.sqrt(part, out=part).sum(dtype=np.float64)) / count
+
+    workers = max(1, min(thread_budget(), n // FRAMES_PER_WORKER))
+    if workers == 1:
+        frames(0, n)
+    else:  # numpy and OpenCV release the GIL on these arrays: frames are shared out between threads
+        bounds = np.linspace(0, n, workers + 1).astype(int)
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(lambda i: frames(bounds[i], bounds[i + 1]), range(workers)))
+    return FrameStatistics(signed=signed, absolute=absolute, total_abs=total_abs)
+
+
+#: frame statistics use another thread only for at least this many frames each (a thread costs ~0.1 ms)
+FRAMES_PER_WORKER = 16
 
 
 def running_mean(values: np.ndarray) -> np.ndarray:
@@ -245,13 +304,14 @@ def cycle_averaged_statistics(fit: HarmonicFit, fields: UnitFields, mask: np.nda
     dict of str -> float
         ``par_p``, ``perp_p``, ``par_a`` (= nu), ``perp_a``.
     """
-    c = fit.coefficients[:, mask, :]  # (2K, m, 2)
+    index = np.flatnonzero(mask)
+    c = np.take(fit.coefficients.reshape(fit.coefficients.shape[0], -1, 2), index, axis=1)  # (2K, m, 2)
     total = np.sqrt(fit.harmonic_energy(c[..., 0]) + fit.harmonic_energy(c[..., 1])).sum()
     if total <= 0:
         return {k: math.nan for k in COMPONENTS}
     out = {}
     for name, f in fields.as_dict().items():
-        fm = f[mask]
+        fm = np.take(f.reshape(-1, 2), index, axis=0)
         comp = c[..., 0] * fm[None, :, 0] + c[..., 1] * fm[None, :, 1]
         out[name] = float(np.sqrt(fit.harmonic_energy(comp)).sum() / total)
     return out
@@ -275,8 +335,12 @@ def periodic_energy(fit: HarmonicFit, mask: np.ndarray) -> tuple[float, float]:
     -------
     (E, SNR) : tuple of float
     """
-    harmonic = fit.harmonic_energy()[mask].sum(axis=-1)
-    residual = fit.residual_energy[mask].sum(axis=-1)
+    index = np.flatnonzero(mask)  # only the mask's pixels, gathered with np.take (fast)
+    c = fit.coefficients
+    harmonic = fit.harmonic_energy(np.take(c.reshape(c.shape[0], mask.size, -1), index, axis=1))  # (m, ...)
+    total = np.take(fit.total_energy.reshape(mask.size, -1), index, axis=0)
+    residual = np.maximum(total - harmonic, 0.0).sum(axis=-1)
+    harmonic = harmonic.sum(axis=-1)
     energy = float(harmonic.mean())
     noise = float(residual.mean())
     snr = energy / noise if noise > 0 else (math.inf if energy > 0 else 0.0)

@@ -281,3 +281,66 @@ def test_a_detection_cache_gives_the_same_analysis_at_every_gain_with_one_detect
     analyze_video(other.video, PERIOD, detection_cache=cache)  # another clip: computed again, not reused
     analyze_video(clip.video, PERIOD, AnalysisSettings(detection_scale=0.25), detection_cache=cache)
     assert cache.computed == 3
+
+
+@pytest.fixture(scope="module")
+def f1_small_in_frame():
+    """F1 filling 40 % of a 192x144 frame: the detected region leaves room to crop."""
+    return render_clip(get_object("F1"), amplitude_mm=1.0, period_frames=PERIOD, n_frames=100, size=(192, 144),
+                       frame_fill=0.4)
+
+
+def test_flow_on_the_detected_crop_gives_the_whole_frame_analysis(f1_small_in_frame):
+    """The flow of the region plus its margin only: nu and E as with the whole frame's flow, and as the truth.
+
+    Stated tolerance: 0.005 in nu and 3 % in E between the two (measured: 0.0004 and 0.3 %).
+    """
+    clip = f1_small_in_frame
+    truth = _true_cycle_nu(clip)
+    rows, cols = clip.mask.shape
+    for geometry in ({}, dict(roi=mask_bounding_box(clip.mask), center_xy=clip.center_xy, axis_xy=clip.axis_xy)):
+        cropped = analyze_video(clip.video, PERIOD, AnalysisSettings(), **geometry)
+        whole = analyze_video(clip.video, PERIOD, AnalysisSettings(crop_flow=False), **geometry)
+        assert whole.flow_region is None and cropped.flow_region is not None
+        x, y, w, h = cropped.flow_region
+        assert w * h < 0.8 * rows * cols  # the flow was estimated on a crop, not the frame
+        bx, by, bw, bh = mask_bounding_box(clip.mask)
+        assert x <= bx and y <= by and bx + bw <= x + w and by + bh <= y + h  # which holds the whole object
+        outside = np.ones((rows, cols), bool)
+        outside[y : y + h, x : x + w] = False
+        assert not np.any(cropped.flow.flow[:, outside]) and not np.any(cropped.flow.confidence[:, outside])
+        assert not np.any(cropped.mask & outside)
+        assert cropped.periodic and whole.periodic
+        assert cropped.nu == pytest.approx(whole.nu, abs=0.005)
+        assert cropped.energy == pytest.approx(whole.energy, rel=0.03)
+        if geometry:  # on the object itself, nu is the truth's (the automatic ROI also holds the jaws)
+            assert cropped.nu == pytest.approx(truth, abs=0.01)
+
+
+def test_detection_from_the_video_spectrum_refuses_noise_and_another_period(f1_clip):
+    rng = np.random.default_rng(7)
+    noise = (120.0 + rng.normal(0.0, 2.0, (100, 96, 128))).astype(np.float32)
+    result = analyze_video(noise, PERIOD, AnalysisSettings())
+    assert not result.periodic and result.nu is None
+    assert result.detection_snr < 1.5  # pure noise: the phase-locked SNR is ~1
+    for other in (9.0, 17.0):  # F1 squeezed at 12.5 frames, analysed at other periods
+        result = analyze_video(f1_clip.video, other, AnalysisSettings())
+        assert not result.periodic and result.nu is None, other
+    found = analyze_video(f1_clip.video, PERIOD, AnalysisSettings())
+    assert found.periodic and found.detection_snr > 10.0
+
+
+def test_a_squeeze_close_to_a_harmonic_of_another_period_is_not_periodic():
+    """A photographed squeeze at T = 16 analysed at 13: its 3rd harmonic lies 1.4 bins from 2/13.
+
+    The median noise floor ignores that energy (it is off the noise bins) and leakage puts some on the
+    harmonic: the locked share (harmonics vs. the rest of the spectrum) refuses it.
+    """
+    pytest.importorskip("skimage.data", reason="scikit-image (the test extra) ships the photographs")
+    from palpate.mocks import photo_squeeze
+
+    clip = photo_squeeze.make_squeeze_clip(size=(120, 160), deflection_px=2.0, period_frames=16.0, n_frames=160)
+    assert analyze_video(clip.video, 16.0, AnalysisSettings()).periodic
+    for other in (11.0, 13.0):  # without the locked share, 13 would be called periodic (phase-locked SNR 4.1)
+        result = analyze_video(clip.video, other, AnalysisSettings())
+        assert not result.periodic and result.nu is None, other

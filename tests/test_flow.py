@@ -149,3 +149,21 @@ def test_lk_reused_buffers_leave_no_trace_between_pairs(rng):
     inner = np.zeros((96, 128), bool)
     inner[16:-16, 16:-16] = True
     assert endpoint_error(again[0], truth, inner) < 0.1
+
+
+@pytest.mark.parametrize("method", ["lk", "dis"])
+def test_flow_of_a_region_is_the_flow_of_the_cropped_frames_and_zero_outside(rng, method):
+    image = _texture(rng)
+    video = np.stack([_shift(image, 0.4 * k, -0.3 * k) for k in range(4)])
+    region = (10, 6, 30, 20)  # x, y, w, h
+    x, y, w, h = region
+    field = estimate_flow(video, method, region=region)
+    crop = estimate_flow(np.ascontiguousarray(video[:, y : y + h, x : x + w]), method)
+    assert field.flow.shape == (3, *video.shape[1:], 2)
+    np.testing.assert_array_equal(field.flow[:, y : y + h, x : x + w], crop.flow)
+    np.testing.assert_array_equal(field.confidence[:, y : y + h, x : x + w], crop.confidence)
+    outside = np.ones(video.shape[1:], bool)
+    outside[y : y + h, x : x + w] = False
+    assert not field.flow[:, outside].any() and not field.confidence[:, outside].any()  # no information there
+    with pytest.raises(InputError, match="region"):
+        estimate_flow(video, method, region=(0, 0, video.shape[2] + 1, 4))

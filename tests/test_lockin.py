@@ -127,6 +127,22 @@ def test_nu_p_a_and_the_mask_on_independent_squeeze_videos(cell):
     assert iou >= 0.7  # the issue's goal is 0.8: met on half the report cells (README), not yet on this sky
 
 
+def test_nu_is_taken_over_the_object_at_its_mean_position():
+    """A 6 px squeeze with bulge (the matrix's tune cell 512): the found region is the motion's envelope.
+
+    Its sides are found where they bulge out furthest and its ends where they
+    move in furthest, and nu over that envelope is low.  Moved
+    back by the half swing, it is within 0.015 of the exact nu (8 cycles of small frames here, for speed:
+    0.037 low and IoU 0.79 without the correction).
+    """
+    clip = photo_squeeze.make_squeeze_clip(
+        size=(150, 200), n_frames=129, texture="grass", background="camera", field="nonuniform",
+        deflection_px=6.0, texture_std=20.0, noise=0.0, tilt_deg=12.0, bulge=0.6, seed=1512)
+    result = analyze_video(clip.video, clip.period_frames, LOCKIN)
+    assert result.nu == pytest.approx(clip.nu, abs=0.015)
+    assert (result.mask & clip.mask).sum() / (result.mask | clip.mask).sum() >= 0.85
+
+
 def _read_grey(path) -> np.ndarray:
     import cv2
 

@@ -154,3 +154,23 @@ def test_plane_by_plane_filtering_equals_the_3d_dft_times_h(rng, settings):
     h = filter_response(video.shape, period, settings)
     direct = scipy.fft.irfftn(scipy.fft.rfftn(video.astype(np.float64)) * h, s=video.shape)
     np.testing.assert_allclose(matched_filter(video, period, settings), direct, atol=2e-3)
+
+
+def test_the_direct_dft_of_the_kept_frequencies_equals_the_3d_dft_times_h(rng, monkeypatch):
+    """Two harmonics of a 120-frame clip keep a quarter of the frequencies: the direct-DFT path is taken."""
+    import scipy.fft
+
+    from palpate.perception import matched_filter as module
+
+    calls = []
+    direct_path = module._filter_kept_frequencies
+    monkeypatch.setattr(module, "_filter_kept_frequencies", lambda *a: calls.append(1) or direct_path(*a))
+    video = (128 + 10 * rng.standard_normal((120, 18, 25))).astype(np.float32)
+    period = 120 / 8
+    settings = FilterSettings(gain=4.0, max_harmonic=2)
+    h = filter_response(video.shape, period, settings)
+    direct = scipy.fft.irfftn(scipy.fft.rfftn(video.astype(np.float64)) * h, s=video.shape)
+    out = module.matched_filter(video, period, settings)
+    assert calls == [1]
+    assert out.dtype == np.float32 and out.shape == video.shape
+    np.testing.assert_allclose(out, direct, atol=2e-3)

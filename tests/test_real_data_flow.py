@@ -59,3 +59,16 @@ def test_baby_breathing_rate_has_clearly_higher_snr(shared_data):
     # the periodic region is on the baby's chest, not the whole frame
     x, y, w, h = breathing.roi
     assert w * h < 0.3 * video.shape[1] * video.shape[2]
+
+
+def test_the_vibrating_guitar_string_is_periodic_on_the_paper_path(shared_data):
+    """600 fps guitar clip: the A string (110 Hz) is periodic with the flow estimator; 97 Hz is not."""
+    path = shared_data / "evm" / "guitar1sec.mp4"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    video, _ = read_video(path)
+    string = analyze_video(video, 600.0 / 110.0, AnalysisSettings())
+    assert string.periodic
+    x, y, w, h = string.roi
+    assert w > 2 * h and w * h < 0.3 * video.shape[1] * video.shape[2]  # along the string, a small part
+    assert not analyze_video(video, 600.0 / 97.0, AnalysisSettings()).periodic

@@ -93,3 +93,16 @@ def test_running_means_signed_go_to_zero_and_absolute_converge():
     assert absolute[-1] == pytest.approx(absolute[-13], rel=0.02)
     np.testing.assert_allclose(running_mean(np.array([1.0, 3.0, 5.0])), [1.0, 2.0, 3.0])
     assert stats.nu_running[-1] == pytest.approx(_true_nu(0.3), abs=1e-3)
+
+
+def test_a_fit_on_a_region_equals_the_whole_fit_there_and_is_zero_elsewhere(rng):
+    flow = rng.normal(0.0, 1.0, (40, 24, 30, 2)).astype(np.float32) + 5.0  # an offset: variance without cancellation
+    whole = fit_harmonics(flow, 8.0, 2)
+    part = fit_harmonics(flow, 8.0, 2, region=(4, 3, 17, 11))
+    inside = (slice(3, 14), slice(4, 21))
+    np.testing.assert_allclose(part.coefficients[:, inside[0], inside[1]], whole.coefficients[:, inside[0], inside[1]],
+                               atol=1e-5)
+    np.testing.assert_allclose(part.total_energy[inside], whole.total_energy[inside], rtol=1e-4)
+    outside = np.ones((24, 30), bool)
+    outside[inside] = False
+    assert not part.coefficients[:, outside].any() and not part.total_energy[outside].any()

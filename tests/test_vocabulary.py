@@ -71,6 +71,16 @@ def test_one_damage_rule_ignores_noise_and_unknown_efforts():
     assert effort_fell(1.0, 0.0, 0.5, 0.1) and not effort_fell(1.0, 0.6, 0.5, 0.1)
 
 
+def test_a_cycle_that_travelled_less_is_compared_at_the_previous_stroke_and_a_crush_never_is():
+    """The rosbridge emulator under load: a late command stream, a 38 % shallower cycle, a 38 % lower peak."""
+    dmg = DamageSettings(effort_tolerance=0.1, peak_effort_drop=0.3)
+    assert crushed(1.38, 0.862, dmg)  # effort alone: taken for a crush
+    assert not crushed(1.38, 0.862, dmg, previous_stroke_mm=2.0, stroke_mm=1.25)  # it pressed that much less
+    assert crushed(1.38, 0.862, dmg, previous_stroke_mm=2.0, stroke_mm=2.4)  # gave way, jaws went deeper
+    assert crushed(1.38, 0.5, dmg, previous_stroke_mm=2.0, stroke_mm=1.6)  # far below what 1.6 mm explains
+    assert crushed(1.38, 0.862, dmg, previous_stroke_mm=float("nan"), stroke_mm=1.25)  # no stroke: effort alone
+
+
 def test_trace_columns_by_name_and_round_trip_through_npz(tmp_path):
     trace = Trace()
     trace.append(0.0, 30.0, 0.001, 30.1, 0.0)

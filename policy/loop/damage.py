@@ -8,7 +8,8 @@ AND by more than the effort noise (``damage.effort_tolerance``)::
     fell(before, after) = before - after > max(fraction * before, tolerance)
 
 * crushed: the peak effort fell from the previous cycle's (or press's)
-  peak, fraction ``damage.peak_effort_drop``;
+  peak, fraction ``damage.peak_effort_drop`` (a window's cycle that
+  travelled less than the previous one is compared at the previous stroke);
 * permanent set: the effort at rest fell from the rest effort at contact,
   fraction ``damage.rest_effort_drop``, or the rest opening drifted more
   than ``damage.rest_opening_drift_mm`` from contact.  A fall is confirmed
@@ -43,8 +44,18 @@ def effort_fell(before: float, after: float, fraction: float, tolerance: float) 
     return before - after > max(fraction * before, tolerance)
 
 
-def crushed(previous_peak: float, peak: float, damage: DamageSettings) -> bool:
-    """Whether a peak effort fell from the previous one enough to mean a crush."""
+def crushed(previous_peak: float, peak: float, damage: DamageSettings, *, previous_stroke_mm: float = math.nan,
+            stroke_mm: float = math.nan) -> bool:
+    """Whether a peak effort fell from the previous one enough to mean a crush.
+
+    With the measured strokes of the two cycles (mm, the jaws' travel
+    between their widest and narrowest reading), a cycle that travelled
+    less (the command stream came late: a busy host, a network) pressed
+    less, and its peak is compared as scaled to the previous stroke.  A
+    crush gives way at the same or a deeper stroke, so it is never scaled.
+    """
+    if math.isfinite(previous_stroke_mm) and math.isfinite(stroke_mm) and 0.0 < stroke_mm < previous_stroke_mm:
+        peak = peak * previous_stroke_mm / stroke_mm
     return effort_fell(previous_peak, peak, damage.peak_effort_drop, damage.effort_tolerance)
 
 

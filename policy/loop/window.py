@@ -236,6 +236,8 @@ class WindowRecorder:
         self._t0 = math.nan
         self._cycle = 0
         self._cycle_peak = -math.inf
+        self._cycle_span = (math.inf, -math.inf)  # narrowest and widest measured opening of the cycle, mm
+        self._strokes: list[float] = []  # each ended cycle's measured stroke, mm
 
     def record(self, index: int, amplitude_mm: float, settings: WindowSettings) -> WindowRecording:
         """Squeeze ``settings.cycles`` cycles at ``amplitude_mm`` and film them.
@@ -260,6 +262,7 @@ class WindowRecorder:
         waveform.check(max_amplitude_mm=limits.max_amplitude_mm, max_speed_mm_s=limits.max_speed_mm_s)
         self._t0 = self.clock.now()
         self._cycle, self._cycle_peak = 0, -math.inf
+        self._cycle_span, self._strokes = (math.inf, -math.inf), []
         streamer = StimulusStreamer(_Watch(self), self.clock, fps, on_tick=self._grab)
         streamer.run(waveform, settings.cycles)
         rec.rest_opening_mm, rec.rest_effort = settled(settle(self.actuator, self.clock, settings.settle_s))
@@ -285,18 +288,27 @@ class WindowRecorder:
             self._end_cycle(state)
             self._cycle = cycle
             self._cycle_peak = -math.inf
+            self._cycle_span = (math.inf, -math.inf)
         if math.isfinite(state.effort):
             self._cycle_peak = max(self._cycle_peak, state.effort)
+        if math.isfinite(state.opening_mm):
+            narrowest, widest = self._cycle_span
+            self._cycle_span = (min(narrowest, state.opening_mm), max(widest, state.opening_mm))
 
     def _end_cycle(self, rest_state: ActuatorState) -> None:
         """Checks at the rest point that ends a cycle (``rest_state`` is its reading)."""
         rec, dmg = self.recording, self.damage
+        narrowest, widest = self._cycle_span
+        stroke = widest - narrowest if widest >= narrowest else math.nan
         if math.isfinite(self._cycle_peak):
             previous = rec.peak_effort[-1] if rec.peak_effort else math.nan
+            previous_stroke = self._strokes[-1] if self._strokes else math.nan
             rec.peak_effort.append(self._cycle_peak)
+            self._strokes.append(stroke)
             # the still reference (no squeeze) has no peaks to compare: its effort falling while the jaws
             # hold still is the object relaxing under the contact's preload (recorded by the loop)
-            if rec.amplitude_mm > 0 and crushed(previous, self._cycle_peak, dmg):
+            if rec.amplitude_mm > 0 and crushed(previous, self._cycle_peak, dmg, previous_stroke_mm=previous_stroke,
+                                                stroke_mm=stroke):
                 raise DamageError(
                     "crushed",
                     f"peak effort fell from {previous:.3g} to {self._cycle_peak:.3g} {rest_state.effort_unit} "

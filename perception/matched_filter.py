@@ -273,26 +273,21 @@ def matched_filter(
     freq_n = scipy.fft.rfftfreq(n)
     fu = scipy.fft.fftfreq(cols).astype(np.float32)
     fv = scipy.fft.fftfreq(rows).astype(np.float32)
-    r_max = float(np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2).max())
+    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
+    r_max = float(freq_r.max())
     h_n = harmonic_response(freq_n, period, settings)
     constants = [_constant_plane(abs(float(f)), float(h), r_max, settings) for f, h in zip(freq_n, h_n)]
     kept = [i for i, c in enumerate(constants) if c is None or c != 0.0]
     if len(kept) <= SPARSE_PLANE_SHARE * len(freq_n):
         log.debug("matched filter: %s frames, T=%.3f, G=%.3g, %d of %d frequencies kept", n, period, settings.gain,
                   len(kept), len(freq_n))
-        return _filter_kept_frequencies(x.astype(np.float32, copy=False), kept, constants, freq_n, h_n, settings)
+        return _filter_kept_frequencies(x.astype(np.float32, copy=False), kept, constants, freq_n, h_n, freq_r,
+                                        settings)
     # temporal real DFT first: H is diagonal in frequency, so each temporal-frequency plane is
     # filtered on its own, and only the planes where H varies in space need a spatial DFT
     spectrum = scipy.fft.rfft(x.astype(np.float32, copy=False), axis=0, workers=thread_budget())
-    freq_n = scipy.fft.rfftfreq(n)
-    fu = scipy.fft.fftfreq(cols).astype(np.float32)
-    fv = scipy.fft.fftfreq(rows).astype(np.float32)
-    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
-    h_n = harmonic_response(freq_n, period, settings)
     plane = np.empty(freq_r.shape, np.float32)
-    r_max = float(freq_r.max())
-    for i, (f, h) in enumerate(zip(freq_n, h_n)):
-        constant = _constant_plane(abs(float(f)), float(h), r_max, settings)
+    for i, (f, h, constant) in enumerate(zip(freq_n, h_n, constants)):
         if constant is None:
             spatial = scipy.fft.fft2(spectrum[i], workers=thread_budget())
             spatial *= filter_plane(f, float(h), freq_r, settings, out=plane)
@@ -307,7 +302,7 @@ def matched_filter(
 
 def _filter_kept_frequencies(
     video: np.ndarray, kept: list[int], constants: list[float | None], freq_n: np.ndarray, h_n: np.ndarray,
-    settings: FilterSettings,
+    freq_r: np.ndarray, settings: FilterSettings,
 ) -> np.ndarray:
     """:func:`matched_filter` through a direct DFT at the ``kept`` rfft bins only (all others have H = 0).
 
@@ -315,7 +310,8 @@ def _filter_kept_frequencies(
     product), each plane filtered as in :func:`matched_filter`, and
     ``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))`` with ``c_b = 1/n`` for
     DC and Nyquist and ``2/n`` otherwise (what ``irfft`` does with the
-    other bins at 0).  Shape (n, rows, cols) float32.
+    other bins at 0).  ``freq_r`` (rows, cols): each plane's radial spatial
+    frequency, cycles/px.  Shape (n, rows, cols) float32.
     """
     n, rows, cols = video.shape
     bins = np.asarray(kept, np.float64)
@@ -324,9 +320,6 @@ def _filter_kept_frequencies(
     flat = video.reshape(n, -1)
     count = len(kept)
     there = (np.vstack([cos, -sin]).astype(np.float32) @ flat).reshape(2, count, rows, cols)  # Re, Im of X_b
-    fu = scipy.fft.fftfreq(cols).astype(np.float32)
-    fv = scipy.fft.fftfreq(rows).astype(np.float32)
-    freq_r = np.sqrt(fv[:, None] ** 2 + fu[None, :] ** 2)
     plane = np.empty(freq_r.shape, np.float32)
     for j, i in enumerate(kept):
         constant = constants[i]

@@ -754,23 +754,10 @@ def _flow_findings(
     detection_snr, locked_share = detection.snr_over(judged)
     locked = found_region and detection_snr >= settings.min_snr_over_floor and locked_share >= MIN_LOCKED_SHARE
     snr_floor = 1.0
-    if not locked:
-        # the brightness alone does not show it: ask the unfiltered flow, which pools a window of pixels per
-        # estimate (small or low-contrast motion, and short clips, where few frequencies estimate the floor);
-        # the brightness's locked share over the flow's region must still hold (the flow's harmonics also
-        # take in leakage from strong motion at another period)
-        maps = detection_cache.flow_maps_for(prepared, period, settings) if detection_cache is not None else \
-            _flow_detection(prepared, period, settings)
-        flow_region = geometry.periodic_region(maps.harmonic, maps.residual, dof_ratio=maps.dof_ratio,
-                                               min_snr=settings.roi_min_snr, min_fraction=settings.roi_min_fraction)
-        judged = geometry.roi_mask(shape, roi) if given_roi else flow_region
-        if np.count_nonzero(judged) >= MIN_REGION_PX:
-            noise = float(maps.residual[judged].mean())
-            flow_snr = float(maps.harmonic[judged].mean()) / noise if noise > 0 else math.inf
-            _, share_there = detection.snr_over(judged)
-            if (flow_snr >= max(settings.min_snr, settings.min_snr_over_floor * maps.dof_ratio)
-                    and share_there >= MIN_LOCKED_SHARE):
-                locked, region, detection_snr, snr_floor = True, flow_region, flow_snr, maps.dof_ratio
+    if not locked:  # the brightness alone does not show it: the unfiltered flow's second opinion
+        opinion = _flow_opinion(prepared, period, settings, detection, roi, detection_cache)
+        if opinion is not None:
+            locked, (region, detection_snr, snr_floor) = True, opinion
     timings["detection"] = time.perf_counter() - start
     start = time.perf_counter()
     crop = None
@@ -827,6 +814,33 @@ def _flow_findings(
     found = _Findings(mask, tuple(int(v) for v in roi), periodic, energy, False, snr, energy / amplified, detection_snr,
                       snr_floor, center, axis, axis_confident, axis_source, fit, fit, notes)
     return found, flow, crop
+
+
+def _flow_opinion(
+    prepared: np.ndarray, period: float, settings: AnalysisSettings, detection: _Detection,
+    roi: tuple[int, int, int, int] | None, cache: DetectionCache | None,
+) -> tuple[np.ndarray, float, float] | None:
+    """Where the unfiltered flow is periodic, its detection SNR and floor; None when it does not call it periodic.
+
+    A flow estimate pools a window of pixels, so it finds small or
+    low-contrast motion, and motion in short clips (where few frequencies
+    estimate the brightness's floor), that the per-pixel brightness misses.
+    Over the flow's region (or the given ROI) the brightness's locked share
+    must still hold: the flow's harmonics also take in leakage from strong
+    motion at another period.
+    """
+    maps = cache.flow_maps_for(prepared, period, settings) if cache is not None else \
+        _flow_detection(prepared, period, settings)
+    region = geometry.periodic_region(maps.harmonic, maps.residual, dof_ratio=maps.dof_ratio,
+                                      min_snr=settings.roi_min_snr, min_fraction=settings.roi_min_fraction)
+    judged = region if roi is None else geometry.roi_mask(prepared.shape[1:], roi)
+    if np.count_nonzero(judged) < MIN_REGION_PX:
+        return None
+    noise = float(maps.residual[judged].mean())
+    snr = float(maps.harmonic[judged].mean()) / noise if noise > 0 else math.inf
+    if snr < max(settings.min_snr, settings.min_snr_over_floor * maps.dof_ratio):
+        return None
+    return (region, snr, maps.dof_ratio) if detection.snr_over(judged)[1] >= MIN_LOCKED_SHARE else None
 
 
 def _box(crop: tuple[int, int, int, int] | None, shape: tuple[int, int]) -> tuple[slice, slice]:
@@ -1018,10 +1032,8 @@ class _FlowEnergy:
 def _flow_detection(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> _FlowEnergy:
     """Energy maps of the *unfiltered* video's flow at ``detection_scale``, resized to full frames.
 
-    The second opinion when the brightness is not phase-locked enough
-    (:func:`_detect`): a flow estimate pools its window's pixels, so it
-    finds small or low-contrast periodic motion the per-pixel brightness
-    misses.  The unfiltered video, as the filter would make noise periodic.
+    The second opinion of :func:`_flow_opinion`; the unfiltered video, as
+    the filter would make noise periodic.
     """
     n, rows, cols = prepared.shape
     scale = settings.detection_scale

@@ -156,10 +156,9 @@ def fit_harmonics(
         for r0 in range(y0, y0 + h, step):  # a block of rows at a time: one bounded copy of the crop each
             r1 = min(r0 + step, y0 + h)
             block = y[:, r0:r1, x0 : x0 + w]
-            flat = np.array(block.reshape(n, -1), copy=True)  # the one bounded copy of this block
-            coefficients[:, r0:r1, x0 : x0 + w] = (projector @ flat).reshape((2 * k,) + block.shape[1:])
-            flat -= flat.mean(axis=0, dtype=np.float64).astype(flat.dtype)  # deviations, in place
-            total[r0:r1, x0 : x0 + w] = (np.einsum("ij,ij->j", flat, flat) / n).reshape(block.shape[1:])
+            part, variance = _project(projector, block.reshape(n, -1))  # the one bounded copy of this block
+            coefficients[:, r0:r1, x0 : x0 + w] = part.reshape((2 * k,) + block.shape[1:])
+            total[r0:r1, x0 : x0 + w] = variance.reshape(block.shape[1:])
     return HarmonicFit(
         coefficients=coefficients,
         gram=design.T @ design / n,

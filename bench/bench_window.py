@@ -13,7 +13,11 @@ Two figures, both honest, for different questions:
   the CPU seconds of those that were the reference's.  ``--reference full``
   analyses the reference in full (statistics of nu, p and a) instead of the
   loop's E-and-SNR-only analysis (``energy_only``): both in one run compare
-  the two (the same E, so the same ramp and windows).
+  the two (the same E, so the same ramp and windows).  The loop reads the
+  reference's E lazily (only at the gains whose ramp decision turns on it);
+  ``--null-energy eager lazy`` also runs it with the reference read at every
+  gain tried (the loop before it was lazy), in the same process: the same
+  decisions, the cost of the analyses laziness leaves out.
 - **the fixed sweep** (``--gains``, default G = 1, 4, 16): one window of the
   soft foam F1 (4 cycles of 15 frames at 60 fps: 1 s of recording) is
   recorded on the mock rig and analysed at every gain given, once without
@@ -32,7 +36,7 @@ Each size is measured with every flow backend given (default: the paper's
 LK and OpenCV's DIS).  The machine may be shared: compare figures of one run.
 
 Run: ``.venv/bin/python bench/bench_window.py [--sizes 128x96 320x240 640x480] [--flows lk dis] [--repeat 3]
-[--loop-objects F1 C2] [--reference energy full]``
+[--loop-objects F1 C2] [--reference energy full] [--null-energy eager lazy]``
 """
 
 from __future__ import annotations
@@ -104,11 +108,22 @@ def _in_full(function: Callable[..., Any]) -> Callable[..., Any]:
     return full
 
 
-def loop_costs(size: tuple[int, int], obj: str, flow: str,
-               reference: str = "energy") -> tuple[list[_WindowCost], str]:
+def _eager(function: Callable[..., Any]) -> Callable[..., Any]:
+    """``function`` (``observation``) with the still reference's E read at once, needed or not (the eager loop)."""
+
+    def eager(rec, analysis, null_energy=0.0):
+        return function(rec, analysis, null_energy() if callable(null_energy) else null_energy)
+
+    return eager
+
+
+def loop_costs(size: tuple[int, int], obj: str, flow: str, reference: str = "energy",
+               null_energy: str = "lazy") -> tuple[list[_WindowCost], str]:
     """Run the probing loop on the mock rig filming ``obj`` at ``size``; each window's analysis cost, and the status.
 
     ``reference``: ``energy`` (the loop's E-and-SNR-only analysis of the still reference) or ``full``.
+    ``null_energy``: ``lazy`` (the loop's: the reference analysed only where the ramp needs it) or ``eager``
+    (at every gain tried).
     """
     cfg = load_rig_config(overrides=[f"camera.synthetic.object={obj}", f"camera.synthetic.scene.size=[{size[0]}, {size[1]}]",
                                      f"analysis.flow={flow}"])
@@ -127,13 +142,15 @@ def loop_costs(size: tuple[int, int], obj: str, flow: str,
         if gain is not None:
             (cost.gains if rec.index >= 0 else cost.reference_gains).append(float(gain))
 
-    originals = probe_module.analyze_window, probe_module.achieved_stimulus
+    originals = probe_module.analyze_window, probe_module.achieved_stimulus, probe_module.observation
     probe_module.analyze_window = _timed(originals[0] if reference == "energy" else _in_full(originals[0]), spent)
     probe_module.achieved_stimulus = _timed(originals[1], spent)
+    if null_energy == "eager":
+        probe_module.observation = _eager(originals[2])
     try:
         result = run_probe(build_rig(cfg))
     finally:
-        probe_module.analyze_window, probe_module.achieved_stimulus = originals
+        probe_module.analyze_window, probe_module.achieved_stimulus, probe_module.observation = originals
     return windows, result.status.value
 
 
@@ -202,6 +219,9 @@ def main() -> None:
                         help="the still reference of each loop object analysed at --gains, in full and E and SNR only")
     parser.add_argument("--reference", nargs="+", choices=["energy", "full"], default=["energy"],
                         help="the still reference's analysis in the loop: E and SNR only (the loop's) or in full")
+    parser.add_argument("--null-energy", nargs="+", choices=["lazy", "eager"], default=["lazy"],
+                        help="when the loop reads the still reference's E: only where the ramp needs it (the loop's) "
+                             "or at every gain tried; several: interleaved per object, in one process")
     args = parser.parse_args()
     logging.getLogger("palpate").setLevel(logging.ERROR)
     sizes = [(text, tuple(int(v) for v in text.split("x"))) for text in args.sizes]
@@ -212,19 +232,21 @@ def main() -> None:
     if args.loop_objects:
         print("the real loop (run_probe on the mock rig): per window, the gains its ramp tried, the still reference's "
               "gains analysed for it, analysis seconds / recording seconds (cpu s: all threads of the process)")
-        print(f"{'size':>9} {'flow':>5} {'object':>6} {'ref':>6} {'window':>6} {'gains':>10} {'ref gains':>10} "
+        print(f"{'size':>9} {'flow':>5} {'object':>6} {'ref':>11} {'window':>6} {'gains':>10} {'ref gains':>10} "
               f"{'record s':>8} {'analysis s':>10} {'cpu s':>7} {'ref cpu s':>9} {'ratio':>6}")
-        for (text, size), flow, obj, mode in ((s, f, o, m) for s in sizes for f in args.flows for o in args.loop_objects
-                                              for m in args.reference):
-            windows, status = loop_costs(size, obj, flow, mode)
+        for (text, size), flow, obj, kind, when in ((s, f, o, m, n) for s in sizes for f in args.flows
+                                                    for o in args.loop_objects for m in args.reference
+                                                    for n in args.null_energy):
+            windows, status = loop_costs(size, obj, flow, kind, when)
+            mode = f"{kind}/{when}"
             for w in windows:
-                print(f"{text:>9} {flow:>5} {obj:>6} {mode:>6} {w.index:>6} {_gains(w.gains):>10} "
+                print(f"{text:>9} {flow:>5} {obj:>6} {mode:>11} {w.index:>6} {_gains(w.gains):>10} "
                       f"{_gains(w.reference_gains):>10} {w.recording_s:>8.2f} {w.seconds:>10.3f} {w.cpu_seconds:>7.2f} "
                       f"{w.reference_cpu_seconds:>9.2f} {w.seconds / w.recording_s:>6.2f}", flush=True)
             later = [w.seconds / w.recording_s for w in windows[1:]]
-            print(f"{text:>9} {flow:>5} {obj:>6} {mode:>6} status {status}; window 0 {windows[0].seconds / windows[0].recording_s:.2f}x"
+            print(f"{text:>9} {flow:>5} {obj:>6} {mode:>11} status {status}; window 0 {windows[0].seconds / windows[0].recording_s:.2f}x"
                   + (f", later windows {min(later):.2f}-{max(later):.2f}x" if later else "")
-                  if windows else f"{text:>9} {flow:>5} {obj:>6} {mode:>6} status {status}; no window analysed", flush=True)
+                  if windows else f"{text:>9} {flow:>5} {obj:>6} {mode:>11} status {status}; no window analysed", flush=True)
     if not args.no_sweep:
         print("the fixed sweep: one window of F1 analysed at every gain given (no reference analyses)")
         print(f"{'size':>9} {'flow':>5} {'reuse':>5} {'frames':>6} {'record s':>8} {'stimulus s':>10} "

@@ -19,6 +19,7 @@ import pytest
 from palpate.actuators.trace import Trace
 from palpate.mocks.objects import ObjectSpec
 from palpate.mocks.catalogue import load_catalogue
+from palpate.policy.loop import probe as probe_module
 from palpate.policy.loop.probe import ProbeResult, run_probe
 from palpate.policy.loop.records import RunRecords, RunWriter, read_run
 from palpate.policy.loop.recording import read_window
@@ -188,3 +189,41 @@ def test_run_folder_holds_the_resolved_config_and_device(probe):
     (reference,) = run.of("reference")
     assert read_window(run.path, reference["file"]).frames.shape[1:] == (96, 128)
     assert Path(run.path, reference["files"]["video"]).is_file()
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_the_still_reference_is_analysed_once_per_gain_and_only_for_a_gain_tried(probe, case):
+    """A ``reference_analysis`` record is an analysis that ran; a reason showing the contrast had one before it."""
+    events = [e for e in probe(*case).run.events if e.get("event") in ("reference_analysis", "ramp")]
+    analysed: list[float] = []
+    for k, event in enumerate(events):
+        if event["event"] == "reference_analysis":
+            assert event["gain"] not in analysed
+            # asked for by the ramp event that follows it, or for the gain tried just before (flow scaling)
+            near = [e["gain"] for e in events[max(k - 1, 0):k + 2] if e["event"] == "ramp"]
+            assert event["gain"] in near, (event, near)
+            analysed.append(event["gain"])
+        elif "x still" in event["reason"]:
+            assert event["gain"] in analysed, event
+
+
+def test_the_lazy_still_reference_takes_the_decisions_the_eager_one_took(probe, monkeypatch, tmp_path):
+    """F1 read eagerly (the reference analysed at every gain tried): the same windows, fewer reference analyses."""
+    lazy = probe("F1", None)
+    original = probe_module.observation
+
+    def eager(rec, analysis, null_energy=0.0):
+        return original(rec, analysis, null_energy() if callable(null_energy) else null_energy)
+
+    monkeypatch.setattr(probe_module, "observation", eager)
+    writer = RunWriter(tmp_path, "F1-eager")
+    result = run_probe(build_rig(lazy.cfg), writer=writer)
+    analysed = [e["gain"] for e in read_run(writer.path).of("reference_analysis")]
+
+    def lines(windows):
+        return [(w.window, w.amplitude_mm, w.gain, w.action, w.energy, w.snr, w.nu) for w in windows]
+
+    assert lines(lazy.result.windows) == lines(result.windows)
+    assert lazy.result.status == result.status and lazy.result.statistics == result.statistics
+    assert set(analysed) == {e["gain"] for e in lazy.run.of("ramp")}  # eager: every gain tried
+    assert {e["gain"] for e in lazy.run.of("reference_analysis")} < set(analysed)

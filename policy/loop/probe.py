@@ -38,6 +38,7 @@ approach (contact search) is traced and saved (``approach.trace.csv``) like a wi
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import threading
@@ -362,8 +363,10 @@ class WindowLoop:
     def _null_energy(self, gain: float) -> float:
         """E of the still reference window at ``gain`` (analysed once per gain, E and SNR only).
 
-        One cache (``reference_detection``) serves the whole run: the
-        reference's detection and filter's G-independent parts are taken once.
+        Called lazily, by the ramp, only at the gains whose decision needs it
+        (so a ``reference_analysis`` event is one analysis that ran).  One
+        cache (``reference_detection``) serves the whole run: the reference's
+        detection and filter's G-independent parts are taken once.
         """
         if gain not in self.null_energy:
             analysis = analyze_window(self.reference, gain, self.cfg.analysis,
@@ -407,7 +410,8 @@ class WindowLoop:
             while True:
                 analysis = analyze_window(rec, ramp.gain, cfg.analysis, achieved=achieved, geometry=self.geometry,
                                           detection_cache=detection)
-                step = ramp.observe(observation(rec, analysis, self._null_energy(ramp.gain)))
+                # the reference's E bound to this gain, analysed only if the ramp's decision turns on it
+                step = ramp.observe(observation(rec, analysis, functools.partial(self._null_energy, ramp.gain)))
                 trials.append({"gain": analysis.result.gain, "action": step.action, "reason": step.reason,
                                "analysis": analysis.summary()})
                 self._event("ramp", window=index, amplitude_mm=rec.amplitude_mm, gain=analysis.result.gain,

@@ -19,6 +19,7 @@ import argparse
 import csv
 import math
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -34,6 +35,8 @@ from palpate.sensing.video_file import read_video
 #: largest relative difference between the two tables' numbers taken as the same result (float32 sums in another
 #: order across threads differ near 1e-7 of the value; a different analysis differs far more)
 SAME_RELATIVE = 1e-5
+#: the environment under which batch leaves malloc as glibc has it (a user's malloc tuning, here glibc's defaults)
+GLIBC_DEFAULT_MALLOC = {"GLIBC_TUNABLES": ""}
 #: what a worker process imports before its first trial
 WORKER_IMPORTS = "import palpate.policy.trials.batch, palpate.perception.pipeline, palpate.sensing.video_file"
 
@@ -45,31 +48,55 @@ def _dataset(root: Path, videos: int) -> float:
     return time.perf_counter() - start
 
 
-def _timed_batch(root: Path, table: Path, workers: int) -> float:
-    start = time.perf_counter()
-    summary = run_batch(root, table, workers=workers, force=True)
-    elapsed = time.perf_counter() - start
+def _cpu() -> tuple[float, float]:
+    """User and system seconds of this process and of its finished workers."""
+    own, workers = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + workers.ru_utime, own.ru_stime + workers.ru_stime
+
+
+def _timed_batch(root: Path, table: Path, workers: int, environment: dict[str, str] | None = None
+                 ) -> tuple[float, float, float]:
+    """Wall, user and system seconds of one forced batch (under ``environment`` added to this process's)."""
+    saved = {name: os.environ.get(name) for name in environment or {}}
+    os.environ.update(environment or {})
+    try:
+        (user0, sys0), start = _cpu(), time.perf_counter()
+        summary = run_batch(root, table, workers=workers, force=True)
+        elapsed = time.perf_counter() - start
+        user1, sys1 = _cpu()
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
     if summary.computed != summary.total:
         raise RuntimeError(f"only {summary.computed} of {summary.total} trials analysed")
-    return elapsed
+    return elapsed, user1 - user0, sys1 - sys0
 
 
-def where_the_time_goes(root: Path) -> tuple[float, float, float]:
-    """Seconds to decode the first trial's video, to analyse it as a worker does, and a worker's imports."""
+def where_the_time_goes(root: Path) -> dict[str, tuple[float, float, float]]:
+    """Wall, user and system seconds to decode the first trial's video, to analyse it as a worker does, and a
+    worker's imports (in a fresh process)."""
     trial = discover_trials(root)[0]
     geometry = trial.labels.geometry
     job = TrialJob(trial.trial_id, str(trial.video), trial.labels.period_frames, DEFAULT_ANALYSIS,
                    center_xy=geometry.center_xy, axis_xy=geometry.axis_xy, roi=geometry.roi_xywh, fps=trial.labels.fps)
-    start = time.perf_counter()
-    read_video(trial.video, fps=trial.labels.fps)
-    decode = time.perf_counter() - start
-    start = time.perf_counter()
-    if analyze_trial(job)["error"] is not None:
-        raise RuntimeError(f"{trial.trial_id}: the analysis rejected it")
-    whole = time.perf_counter() - start
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", WORKER_IMPORTS], check=True)
-    return decode, whole - decode, time.perf_counter() - start
+
+    def measured(call) -> tuple[float, float, float]:
+        (user0, sys0), start = _cpu(), time.perf_counter()
+        call()
+        user1, sys1 = _cpu()
+        return time.perf_counter() - start, user1 - user0, sys1 - sys0
+
+    def analysed() -> None:
+        if analyze_trial(job)["error"] is not None:
+            raise RuntimeError(f"{trial.trial_id}: the analysis rejected it")
+
+    decode = measured(lambda: read_video(trial.video, fps=trial.labels.fps))
+    whole = measured(analysed)
+    imports = measured(lambda: subprocess.run([sys.executable, "-c", WORKER_IMPORTS], check=True))
+    return {"decode": decode, "analysis": tuple(w - d for w, d in zip(whole, decode)), "imports": imports}
 
 
 def largest_difference(first: Path, second: Path) -> float:
@@ -93,31 +120,52 @@ def main() -> None:
     parser.add_argument("--videos", type=int, default=4)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--keep", default=None, help="keep the rendered dataset in this folder")
+    parser.add_argument("--no-ab", action="store_true", help="skip the runs with glibc's default malloc")
     args = parser.parse_args()
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="palpate-bench-batch-"))
     try:
-        render_s = _dataset(root, args.videos)
-        n = args.videos
+        if not discover_trials_or_none(root):
+            render_s = _dataset(root, args.videos)
+            print(f"{args.videos} videos 640x480x243 rendered in {render_s:.1f} s")
+        n = len(discover_trials(root))
         duration_s = GenerationSettings().n_frames / GenerationSettings().fps
-        print(f"{n} videos 640x480x243 rendered in {render_s:.1f} s; clip duration {duration_s:.2f} s each")
-        serial = _timed_batch(root, root / "serial.csv", 1)
-        parallel = _timed_batch(root, root / "parallel.csv", args.workers)
-        difference = largest_difference(root / "serial.csv", root / "parallel.csv")
-        print(f"{'run':<22} {'s':>8} {'videos/min':>11} {'s/video':>8} {'x clip duration':>16}")
-        for name, seconds in (("1 worker (reference)", serial), (f"{args.workers} worker processes", parallel)):
-            print(f"{name:<22} {seconds:8.1f} {60 * n / seconds:11.2f} {seconds / n:8.1f} "
-                  f"{seconds / n / duration_s:16.2f}")
-        print(f"speed-up {serial / parallel:.2f}x with {args.workers} workers; the same table: "
+        print(f"{n} videos; clip duration {duration_s:.2f} s each; {os.cpu_count()} CPUs")
+        runs = [("1 worker (reference)", 1, None, "serial"), (f"{args.workers} worker processes", args.workers, None,
+                                                                 "parallel")]
+        if not args.no_ab:
+            runs += [(f"{args.workers} workers, glibc malloc", args.workers, GLIBC_DEFAULT_MALLOC, "parallel_glibc"),
+                     ("1 worker, glibc malloc", 1, GLIBC_DEFAULT_MALLOC, "serial_glibc")]
+        times = {name: _timed_batch(root, root / f"{table}.csv", workers, environment)
+                 for name, workers, environment, table in runs}
+        print(f"{'run':<30} {'s':>7} {'videos/min':>11} {'s/video':>8} {'x clip':>7} {'CPU s/video':>12} "
+              f"{'of it sys':>10}")
+        for name, (wall, user, system) in times.items():
+            print(f"{name:<30} {wall:7.1f} {60 * n / wall:11.2f} {wall / n:8.2f} {wall / n / duration_s:7.2f} "
+                  f"{(user + system) / n:12.2f} {system / n:10.2f}")
+        serial, parallel = times[runs[0][0]][0], times[runs[1][0]][0]
+        differences = [largest_difference(root / "serial.csv", root / f"{table}.csv") for *_, table in runs[1:]]
+        difference = max(differences)
+        print(f"speed-up {serial / parallel:.2f}x with {args.workers} workers; the same tables: "
               f"{difference <= SAME_RELATIVE} (largest relative difference {difference:.1e}, "
               f"allowed {SAME_RELATIVE:g}); goal 20 videos/min; load average "
               + " ".join(f"{v:.2f}" for v in os.getloadavg()))
-        decode, analysis, imports = where_the_time_goes(root)
-        print(f"one video in this process: decode {decode:.2f} s + analysis {analysis:.2f} s (the default settings); "
-              f"a worker's start-up (its imports, once per worker) {imports:.2f} s; with {args.workers} free cores "
-              f"at most {60 * args.workers / (decode + analysis):.1f} videos/min")
+        _, user, system = times[runs[1][0]]
+        print(f"with {args.workers} free cores, {args.workers} workers at most "
+              f"{60 * args.workers * n / (user + system):.1f} videos/min (their CPU s per video)")
+        parts = where_the_time_goes(root)
+        print("one video in this process, outside a batch (wall / user / sys s): "
+              + "; ".join(f"{k} {w:.2f} / {u:.2f} / {s_:.2f}" for k, (w, u, s_) in parts.items()))
     finally:
         if not args.keep:
             shutil.rmtree(root, ignore_errors=True)
+
+
+def discover_trials_or_none(root: Path) -> list | None:
+    """The trials under ``root`` (a kept dataset is analysed again, not rendered again); None when there are none."""
+    try:
+        return discover_trials(root) or None
+    except (OSError, ValueError):
+        return None
 
 
 if __name__ == "__main__":

@@ -54,8 +54,8 @@ ratios printed beside: ``radius=7, num_warp=5, prefilter=True`` (palpate's
 finest-level warp count and a median: half ilk's default work) and the same
 with ``gaussian=True`` (a Gaussian window of std (2 radius + 1) / 4 = 3.75
 px, the nearest to palpate's 4; on the synthetic pair its EPE is a little
-lower than palpate's).  DIS and Farneback (OpenCV) are printed for
-reference.
+lower than palpate's).  DIS (its presets ``lean``, palpate's default,
+``medium`` and ``fast``) and Farneback (OpenCV) are printed for reference.
 
     .venv/bin/python bench/bench_flow.py [--rounds 5] [--pairs sintel,synthetic] [--stop-ab N]
 """
@@ -88,6 +88,8 @@ STOP_TOLERANCES = (0.0, 0.01, 0.05)
 #: calls of each fast method per round, of which the median counts (a call takes 20-400 ms; a burst of another
 #: process's work spoils one or two calls, not the median)
 LK_REPEAT = 5
+#: calls of each DIS preset per round (the same reason; their times are compared with one another)
+DIS_REPEAT = 3
 
 DATA = Path(os.environ.get("PALPATE_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
@@ -152,7 +154,9 @@ def _methods(a: np.ndarray, b: np.ndarray) -> list[tuple[str, Callable[[], np.nd
         (LK_SIGMA4, lambda: lk(a, b, sigma=4.0)[0], LK_REPEAT),
         (LK_SIGMA4_ONE, _one_thread(lambda: lk(a, b, sigma=4.0)[0]), LK_REPEAT),
         ("palpate lk sigma 8 (default)", lambda: lk(a, b)[0], LK_REPEAT),
-        ("opencv dis (medium)", lambda: dis(a, b)[0], 1),
+        ("opencv dis (lean: palpate's default)", lambda: dis(a, b)[0], DIS_REPEAT),
+        ("opencv dis (medium)", lambda: dis(a, b, preset="medium")[0], DIS_REPEAT),
+        ("opencv dis (fast)", lambda: dis(a, b, preset="fast")[0], DIS_REPEAT),
         ("opencv farneback", lambda: farneback(a, b)[0], 1),
     ]
 

@@ -12,50 +12,76 @@ the Gaussian-averaged absolute brightness residual after warping the second
 frame by the flow (a flow that does not explain the pair is not trusted);
 0 where the eigenvalue is below ``min_eigenvalue`` (flat regions).
 
+DIS's default preset is palpate's ``lean`` (OpenCV's ``medium`` with fewer
+patches and iterations, as accurate here; see :data:`_DIS_PRESETS`);
+``preset="medium"`` asks for OpenCV's.
+
 Each thread keeps its own ``cv2.DISOpticalFlow`` per setting (creating one
-per pair costs time; sharing one between threads is not safe).
+per pair costs time; sharing one between threads is not safe), and its own
+work images for the confidence (see :class:`_ConfidenceWork`).
 """
 
 from __future__ import annotations
 
+import math
 import threading
 
 import cv2
 import numpy as np
 
 from palpate.perception.errors import InputError
-from palpate.perception.flow_lk import pixel_grid, structure_tensor_min_eigenvalue
+from palpate.perception.flow_lk import pixel_grid
 
 __all__ = ["dis_pair", "farneback_pair", "warp_confidence"]
 
-_DIS_PRESETS = {
-    "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
-    "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
-    "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+#: DIS's settings by name: OpenCV's presets, and palpate's ``lean``, the default: OpenCV's ``medium`` (flow on the
+#: half-resolution level, 8 px patches) with a patch every 4 px instead of 3 and 12 gradient-descent iterations per
+#: patch instead of 25.  Measured (bench/bench_flow.py, the Table I clips, squeeze videos of bench/bench_accuracy.py,
+#: bench/bench_foe.py): as accurate as ``medium`` (end-point error 0.284 px on the Sintel pair, 0.051 px on the
+#: synthetic one, as medium's; nu within 0.005 of medium's on nine Table I objects, mean |nu error| 0.059 vs 0.066
+#: on 30 squeeze videos; the FOE with a moving distractor as medium's) for 0.7x its CPU per pair.  4 iterations
+#: (0.6x) were as accurate on all of these but the FOE (robust, with the distractor: 1.8-3.4 px against 0.9-1.9).
+#: ``fast`` (the quarter-resolution level) costs a third of ``medium`` but 1.7-1.8x its end-point error and a worse
+#: nu on the squeeze videos (0.080).
+_DIS_PRESETS: dict[str, tuple[int, tuple[tuple[str, int], ...]]] = {
+    "lean": (cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, (("setPatchStride", 4), ("setGradientDescentIterations", 12))),
+    "medium": (cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, ()),
+    "fast": (cv2.DISOPTICAL_FLOW_PRESET_FAST, ()),
+    "ultrafast": (cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, ()),
 }
+#: the preset of :func:`dis_pair` when none is asked for
+DEFAULT_DIS_PRESET = "lean"
 
 
 _LOCAL = threading.local()  # one DIS object per thread and setting (an instance is not thread-safe)
 
 
-def _dis(preset: str, variational_iterations: int | None, patch_size: int | None) -> cv2.DISOpticalFlow:
+def _dis(preset: str, overrides: tuple[tuple[str, int], ...]) -> cv2.DISOpticalFlow:
+    """This thread's DIS object of ``preset`` with ``overrides`` (``(setter name, value)`` pairs) applied."""
     cache = _LOCAL.__dict__.setdefault("dis", {})
-    key = (preset, variational_iterations, patch_size)
+    key = (preset, overrides)
     if key not in cache:
-        dis = cv2.DISOpticalFlow_create(_DIS_PRESETS[preset])
-        if variational_iterations is not None:
-            dis.setVariationalRefinementIterations(int(variational_iterations))
-        if patch_size is not None:
-            dis.setPatchSize(int(patch_size))
+        opencv_preset, preset_overrides = _DIS_PRESETS[preset]
+        dis = cv2.DISOpticalFlow_create(opencv_preset)
+        for setter, value in preset_overrides + overrides:  # the caller's last: they override the preset's
+            getattr(dis, setter)(int(value))
         cache[key] = dis
     return cache[key]
+
+
+def _rows_of_float32(frame: np.ndarray) -> np.ndarray:
+    """``frame`` as float32 whose rows OpenCV reads in place (a crop's view is not copied: OpenCV takes its row step)."""
+    image = np.asarray(frame, np.float32)
+    if image.ndim == 2 and image.strides[1] == image.itemsize and image.strides[0] % image.itemsize == 0:
+        return image
+    return np.ascontiguousarray(image)
 
 
 def _pair_uint8(
     prev: np.ndarray, nxt: np.ndarray, low: float | None, high: float | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    a = np.ascontiguousarray(prev, np.float32)
-    b = np.ascontiguousarray(nxt, np.float32)
+    a = _rows_of_float32(prev)
+    b = _rows_of_float32(nxt)
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"flow: frames must be equal (rows, cols), got {a.shape} and {b.shape}")
     if low is None or high is None:
@@ -68,6 +94,59 @@ def _pair_uint8(
         return cv2.convertScaleAbs(cv2.max(frame, float(low)), alpha=scale, beta=-low * scale)
 
     return a, b, to_uint8(a), to_uint8(b)
+
+
+#: the structure tensor's Gaussian window is cut at this many std, and its gradients are Scharr's scaled to
+#: grey/px: both as :func:`palpate.perception.flow_lk.structure_tensor_min_eigenvalue`, whose numbers it gives
+_WINDOW_HALF_WIDTH = 3.0
+_SCHARR_SCALE = 1.0 / 32.0
+
+
+class _ConfidenceWork:
+    """One thread's images for :func:`warp_confidence` on (rows, cols) frames, allocated once.
+
+    A fresh image for every step (a dozen per pair) is memory that glibc
+    gives back to the kernel and the next pair faults in again: measured
+    2.1 ms of system time in the 4.2 ms of a 397x324 pair's confidence.
+    """
+
+    def __init__(self, rows: int, cols: int) -> None:
+        self.shape = (rows, cols)
+        self.coords = np.empty((rows, cols, 2), np.float32)
+        (self.warped, self.residual, self.ix, self.iy, self.xx, self.xy, self.yy,
+         self.sxx, self.sxy, self.syy) = (np.empty((rows, cols), np.float32) for _ in range(10))
+
+
+def _confidence_work(shape: tuple[int, int]) -> _ConfidenceWork:
+    """This thread's :class:`_ConfidenceWork` for ``shape`` (only the last shape's is kept)."""
+    work = getattr(_LOCAL, "confidence", None)
+    if work is None or work.shape != shape:
+        work = _LOCAL.confidence = _ConfidenceWork(*shape)
+    return work
+
+
+def _min_eigenvalue(image: np.ndarray, sigma: float, work: _ConfidenceWork) -> np.ndarray:
+    """Smaller eigenvalue of the Gaussian-weighted structure tensor of ``image``, (grey/px)^2, in ``work.xx``."""
+    size = 2 * math.ceil(_WINDOW_HALF_WIDTH * sigma) + 1
+    cv2.Scharr(image, cv2.CV_32F, 1, 0, dst=work.ix, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+    cv2.Scharr(image, cv2.CV_32F, 0, 1, dst=work.iy, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
+    np.multiply(work.ix, work.ix, out=work.xx)
+    np.multiply(work.ix, work.iy, out=work.xy)
+    np.multiply(work.iy, work.iy, out=work.yy)
+    for product, smoothed in ((work.xx, work.sxx), (work.xy, work.sxy), (work.yy, work.syy)):
+        cv2.GaussianBlur(product, (size, size), sigma, dst=smoothed, borderType=cv2.BORDER_REPLICATE)
+    # (Sxx + Syy) / 2 - sqrt(((Sxx - Syy) / 2)^2 + Sxy^2), on the products' images (no longer needed)
+    half_trace, radius, cross = work.xx, work.yy, work.xy
+    np.add(work.sxx, work.syy, out=half_trace)
+    half_trace *= 0.5
+    np.subtract(work.sxx, work.syy, out=radius)
+    radius *= 0.5
+    np.square(radius, out=radius)
+    np.multiply(work.sxy, work.sxy, out=cross)
+    radius += cross
+    np.sqrt(radius, out=radius)
+    half_trace -= radius
+    return np.maximum(half_trace, 0.0, out=half_trace)
 
 
 def warp_confidence(
@@ -86,7 +165,7 @@ def warp_confidence(
     prev, nxt : ndarray, shape (rows, cols), float32
     flow : ndarray, shape (rows, cols, 2), float32
     sigma : float
-        Gaussian window, px.
+        Gaussian window, px (its kernel cut at 3 std for the structure tensor).
     residual_scale : float
         Residual (grey levels) at which the confidence halves.
     min_eigenvalue : float
@@ -95,12 +174,18 @@ def warp_confidence(
     Returns
     -------
     ndarray, shape (rows, cols), float32
+        A new array (the work images are this thread's, reused by its next call).
     """
-    warped = cv2.remap(nxt, pixel_grid(*prev.shape) + flow, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    residual = cv2.GaussianBlur(cv2.absdiff(warped, prev), (0, 0), sigma)
-    residual *= np.float32(1.0 / residual_scale)
-    eig = structure_tensor_min_eigenvalue(prev, sigma)
-    conf = eig / (1.0 + residual * residual)
+    work = _confidence_work(prev.shape)
+    np.add(pixel_grid(*prev.shape), flow, out=work.coords)
+    cv2.remap(nxt, work.coords, None, cv2.INTER_LINEAR, dst=work.warped, borderMode=cv2.BORDER_REPLICATE)
+    cv2.absdiff(work.warped, prev, dst=work.warped)
+    cv2.GaussianBlur(work.warped, (0, 0), sigma, dst=work.residual)
+    work.residual *= np.float32(1.0 / residual_scale)
+    eig = _min_eigenvalue(prev, sigma, work)
+    np.multiply(work.residual, work.residual, out=work.residual)
+    work.residual += 1.0
+    conf = np.divide(eig, work.residual)
     conf[eig < min_eigenvalue] = 0.0
     return conf
 
@@ -110,11 +195,14 @@ def dis_pair(
     nxt: np.ndarray,
     init: np.ndarray | None = None,
     *,
-    preset: str = "medium",
+    preset: str = DEFAULT_DIS_PRESET,
     low: float | None = None,
     high: float | None = None,
     variational_iterations: int | None = None,
     patch_size: int | None = None,
+    patch_stride: int | None = None,
+    finest_scale: int | None = None,
+    gradient_descent_iterations: int | None = None,
     min_eigenvalue: float = 1e-3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """DIS flow (``cv2.DISOpticalFlow``) from ``prev`` to ``nxt``.
@@ -124,11 +212,14 @@ def dis_pair(
     prev, nxt : ndarray, shape (rows, cols)
     init : ndarray, shape (rows, cols, 2), optional
         Initial flow (px/frame).
-    preset : {"ultrafast", "fast", "medium"}
+    preset : {"lean", "medium", "fast", "ultrafast"}
+        See :data:`_DIS_PRESETS` (default ``lean``: ``medium``'s accuracy at 0.7x its cost).
     low, high : float, optional
         Grey levels mapped to 0 and 255.
-    variational_iterations, patch_size : int, optional
-        Override the preset's values.
+    variational_iterations, patch_size, patch_stride, finest_scale, gradient_descent_iterations : int, optional
+        Override the preset's values (OpenCV's ``setVariationalRefinementIterations``,
+        ``setPatchSize``, ``setPatchStride`` (px), ``setFinestScale`` (0 = full
+        resolution) and ``setGradientDescentIterations``).
     min_eigenvalue : float
         Flat threshold for the confidence, (grey/px)^2.
 
@@ -141,7 +232,10 @@ def dis_pair(
     if preset not in _DIS_PRESETS:
         raise InputError(f"dis: unknown preset {preset!r} (known: {', '.join(_DIS_PRESETS)})")
     a, b, a8, b8 = _pair_uint8(prev, nxt, low, high)
-    dis = _dis(preset, variational_iterations, patch_size)
+    given = (("setVariationalRefinementIterations", variational_iterations), ("setPatchSize", patch_size),
+             ("setPatchStride", patch_stride), ("setFinestScale", finest_scale),
+             ("setGradientDescentIterations", gradient_descent_iterations))
+    dis = _dis(preset, tuple((setter, int(value)) for setter, value in given if value is not None))
     if init is not None:  # DIS starts from a flow of the right size and type when given one
         flow = dis.calc(a8, b8, np.ascontiguousarray(np.nan_to_num(init), dtype=np.float32).copy())
     else:

@@ -20,7 +20,11 @@ Where the work runs: worker processes on this machine by default
 (:class:`concurrent.futures.ProcessPoolExecutor`), or a Dask distributed
 cluster given by its scheduler address (the workers must see the dataset
 at the same path).  Results are written by this process in either case, so
-the table does not depend on where the trials ran.
+the table does not depend on where the trials ran.  A local worker (or
+this process, analysing the trials one after another) keeps the memory an
+analysis frees for the next trial instead of faulting it in again
+(:mod:`palpate.policy.trials.heap`; from its second trial on, most of a
+640x480x243 video's 0.6-2.6 s of system time are gone).
 
 Stopping: ``run_batch(..., stop=...)`` asks ``stop()`` between trials.
 Once it is true no trial is started any more; the trials in progress
@@ -56,6 +60,7 @@ from palpate.atomic import atomic_write_text
 from palpate.jsonable import to_plain
 from palpate.threads import set_thread_budget, thread_budget
 from palpate.policy.trials.dataset import LABELS_FILE, Trial, discover_trials
+from palpate.policy.trials.heap import WORKER_HEAP_VARIABLES, kept_heap, user_tuned_malloc
 
 __all__ = [
     "LABEL_COLUMNS",
@@ -275,17 +280,24 @@ BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THR
 
 @contextlib.contextmanager
 def _workers_environment(threads: int) -> Iterator[None]:
-    """The BLAS thread variables the spawned workers inherit, for as long as the pool lives; then as they were."""
-    previous = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
-    for name, value in previous.items():
-        if value is None:
-            os.environ[name] = str(threads)
+    """The variables the spawned workers inherit, for as long as the pool lives; then as they were.
+
+    The BLAS thread variables (:data:`BLAS_THREAD_VARIABLES`, each unless the
+    user set it) and, unless the user tunes malloc, glibc's malloc settings
+    that keep a worker's freed memory for its next trial
+    (:data:`palpate.policy.trials.heap.WORKER_HEAP_VARIABLES`).
+    """
+    wanted = {name: str(threads) for name in BLAS_THREAD_VARIABLES}
+    if not user_tuned_malloc():
+        wanted.update(WORKER_HEAP_VARIABLES)
+    added = [name for name in wanted if name not in os.environ]
+    for name in added:
+        os.environ[name] = wanted[name]
     try:
         yield
     finally:
-        for name, value in previous.items():
-            if value is None:
-                os.environ.pop(name, None)
+        for name in added:
+            os.environ.pop(name, None)
 
 
 def _terminate_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
@@ -332,12 +344,13 @@ def _run_local(
     (within 0.2 s; in one process, after the trial in progress).
     """
     if workers <= 1 or len(jobs) <= 1:
-        for job in jobs:
-            if stop_now():
-                raise KeyboardInterrupt
-            if stop():
-                return
-            yield job, analyze_trial(job)
+        with kept_heap() if len(jobs) > 1 else contextlib.nullcontext():  # one video after another, as a worker
+            for job in jobs:
+                if stop_now():
+                    raise KeyboardInterrupt
+                if stop():
+                    return
+                yield job, analyze_trial(job)
         return
     context = multiprocessing.get_context("spawn")
     threads = max(1, thread_budget() // workers)

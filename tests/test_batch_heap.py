@@ -1,0 +1,60 @@
+"""``batch`` keeps a process's freed memory for its next trial (glibc), and leaves a user's malloc settings alone."""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+
+import numpy as np
+
+from palpate.policy.trials import batch
+from palpate.policy.trials.heap import USER_MALLOC_VARIABLES, WORKER_HEAP_VARIABLES, kept_heap
+
+#: a block well above glibc's mmap threshold (32 MB at most), like one of an analysis's arrays
+BLOCK_BYTES = 40 * 2**20
+#: numpy asks for transparent huge pages (2 MB) for large arrays, so a fresh block costs a fault per 2 MB at least
+#: (per 4 KB page where the kernel gives no huge pages)
+FEWEST_FRESH_FAULTS = BLOCK_BYTES // (2 * 2**20) // 2
+
+
+def _faults_of_a_fresh_block() -> int:
+    """Minor page faults of allocating, filling and freeing one large block, after one such block was freed."""
+    np.ones(BLOCK_BYTES, np.uint8)  # allocated, touched, freed
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    block = np.empty(BLOCK_BYTES, np.uint8)
+    block.fill(1)
+    del block
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def _without_user_malloc_variables(monkeypatch) -> None:
+    for name in USER_MALLOC_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+
+
+def test_a_kept_heap_hands_the_freed_block_back_without_page_faults(monkeypatch):
+    _without_user_malloc_variables(monkeypatch)
+    assert _faults_of_a_fresh_block() >= FEWEST_FRESH_FAULTS  # glibc's default: unmapped, then faulted in again
+    with kept_heap() as kept:
+        if not kept:  # another C library: nothing to keep, nothing changed
+            assert platform.libc_ver()[0] != "glibc"
+            return
+        assert _faults_of_a_fresh_block() <= 2
+    assert _faults_of_a_fresh_block() >= FEWEST_FRESH_FAULTS  # and glibc's defaults are back after it
+
+
+def test_a_user_who_tunes_malloc_keeps_his_settings(monkeypatch):
+    _without_user_malloc_variables(monkeypatch)
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.arena_max=2")
+    with kept_heap() as kept:
+        assert kept is False
+    with batch._workers_environment(1):
+        assert not any(name in os.environ for name in WORKER_HEAP_VARIABLES)
+
+
+def test_workers_inherit_the_heap_variables_while_the_pool_lives(monkeypatch):
+    _without_user_malloc_variables(monkeypatch)
+    with batch._workers_environment(1):
+        assert all(os.environ[name] == value for name, value in WORKER_HEAP_VARIABLES.items())
+    assert not any(name in os.environ for name in WORKER_HEAP_VARIABLES)

@@ -144,7 +144,8 @@ def run_cell(job: tuple[dict[str, Any], tuple[int, int], str]) -> dict[str, Any]
         a_error_deg=_axis_error_deg(np.asarray(result.axis_xy, float), clip.axis_xy),
         mask_iou=_iou(np.asarray(result.mask, bool), clip.mask),
         axis_source=getattr(result, "axis_source", None), flow_method=getattr(result, "flow_method", None),
-        analysis_scale=float(getattr(result, "analysis_scale", 1.0)))
+        analysis_scale=float(getattr(result, "analysis_scale", 1.0)),
+        nu_std=result.nu_std, center_std_px=result.center_std_px, axis_std_deg=result.axis_std_deg)
     return row
 
 
@@ -176,6 +177,11 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
                       ("mask", lambda r: r.get("mask_iou") is not None and r["mask_iou"] >= IOU_MIN)):
         share, hits, n = _share(rows, test)
         out[key] = {"pass_share": share, "pass": hits, "of": n}
+    for key, err_key, std_key in (("nu_coverage", "nu_error", "nu_std"), ("p_coverage", "p_error_px", "center_std_px"),
+                                  ("a_coverage", "a_error_deg", "axis_std_deg")):
+        rated = [r for r in rows if r.get(err_key) is not None and r.get(std_key)]
+        share, hits, n = _share(rated, lambda r, e=err_key, k=std_key: r[e] <= 2.0 * r[k])
+        out[key] = {"within_2_std_share": share, "within": hits, "of": n}  # the lock-in's uncertainties
     times = [r["analyze_s"] for r in rows if "analyze_s" in r]
     out["analyze_s_mean"] = float(np.mean(times)) if times else None
     out["render_s_mean"] = float(np.mean([r["render_s"] for r in rows])) if rows else None
@@ -205,6 +211,11 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any]) -> str:
     for key, label in (("p", f"p within {P_TOL_PX:g} px"), ("a", f"a within {A_TOL_DEG:g}°"),
                        ("mask", f"mask IoU ≥ {IOU_MIN}")):
         lines.append(f"| {label} | {summary[key]['pass_share']:.0%} ({summary[key]['pass']}/{summary[key]['of']}) | |")
+    for key, label in (("nu_coverage", "ν"), ("p_coverage", "p"), ("a_coverage", "a")):
+        c = summary[key]
+        if c["of"]:
+            lines.append(f"| {label} within 2 of its standard uncertainty | {c['within_2_std_share']:.0%} "
+                         f"({c['within']}/{c['of']}) | |")
     lines += ["", "median \\|ν − truth\\| (share within 0.03) · paper's per-frame ν median error, per peak "
               "deflection (rows) and read noise (columns):", "",
               "| deflection px | " + " | ".join(f"noise {n:g}" for n in NOISES) + " |",

@@ -12,7 +12,7 @@ process's peak resident memory (``ru_maxrss``: the loaded clip, 299 MB at
 flow was estimated on, and nu next to the true cycle-averaged nu over the
 object's true mask.
 
-    .venv/bin/python bench/bench_analyze.py [--frames 243 --size 640x480 --scales 1,0.5]
+    .venv/bin/python bench/bench_analyze.py [--frames 243 --size 640x480 --scales 1,0.5 --flows lk,dis,dis-fast]
 """
 
 from __future__ import annotations
@@ -58,6 +58,8 @@ def main() -> None:
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--fps", type=float, default=60.0)
     parser.add_argument("--scales", default="1,0.5", help="analysis scales to run, comma-separated")
+    parser.add_argument("--flows", default="lk,dis,dis-fast", help="backends to run, comma-separated: lk, dis, "
+                        "dis-fast (DIS with its fast preset)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from palpate.mocks.catalogue import get_object
@@ -84,9 +86,11 @@ def main() -> None:
         np.save(path, np.asarray(clip.video, np.float32))
         del clip
         context = multiprocessing.get_context("spawn")  # a fresh process per analysis: its own peak memory
+        backends = {"lk": ("lk", "lk", {}, 1.0), "dis": ("dis", "dis", {}, 0.5),
+                    "dis-fast": ("dis fast", "dis", {"preset": "fast"}, 0.5)}
+        chosen = [backends[name] for name in args.flows.split(",")]
         for scale in (float(v) for v in args.scales.split(",")):
-            for label, method, params, goal in (("lk", "lk", {}, 1.0), ("dis", "dis", {}, 0.5),
-                                                ("dis fast", "dis", {"preset": "fast"}, 0.5)):
+            for label, method, params, goal in chosen:
                 with context.Pool(1) as pool:
                     out = pool.apply(_analyse_once, (path, period, method, params, scale))
                 nu = f"{out['nu']:.3f}" if out["nu"] is not None else "-"

@@ -38,13 +38,18 @@ matrix product of the frames with the cosines and sines of those
 frequencies, and the filtered video is rebuilt from them by another: the
 same numbers as the FFT of every frequency followed by an inverse FFT of a
 spectrum that is mostly zero, for less time and without holding the whole
-spectrum.
+spectrum.  That second product is per pixel (a pixel's filtered time series
+is made of its own kept coefficients), so :func:`filtered_video` keeps the
+kept coefficients (:class:`FilteredVideo`) and synthesises the frames only
+where they are asked for: the flow's crop, the first frames of a clip, a
+sample of grey levels; :func:`matched_filter` asks for the whole video.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import mmap
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -62,6 +67,8 @@ __all__ = [
     "filter_plane",
     "filter_response",
     "matched_filter",
+    "filtered_video",
+    "FilteredVideo",
     "GainSeparatedFilter",
     "gain_separated_filter",
 ]
@@ -274,6 +281,8 @@ def matched_filter(
 ) -> np.ndarray:
     """Filter a video with H (eq. 4): keep slow content, amplify periodic motion by G, reject the rest.
 
+    The whole filtered video (:func:`filtered_video` gives it where it is asked for only).
+
     Parameters
     ----------
     video : ndarray, shape (n, rows, cols)
@@ -288,6 +297,19 @@ def matched_filter(
     -------
     ndarray, shape (n, rows, cols), float32
         The filtered video (a new array; the input is not modified).
+    """
+    return filtered_video(video, period_frames, settings, gain=gain).full()
+
+
+def filtered_video(
+    video: np.ndarray, period_frames: float, settings: FilterSettings, *, gain: float | None = None
+) -> FilteredVideo:
+    """:func:`matched_filter` of ``video``, its frames synthesised where they are asked for (:class:`FilteredVideo`).
+
+    Parameters are those of :func:`matched_filter`.  When the filter keeps
+    too many temporal frequencies for the direct DFT
+    (:data:`SPARSE_PLANE_SHARE`) the whole video is filtered at once and
+    the result only wraps it.
     """
     x = _checked_video(video)
     if gain is not None:
@@ -316,21 +338,21 @@ def matched_filter(
         elif constant != 1.0:
             spectrum[i] *= np.float32(constant)
     log.debug("matched filter: %s frames, T=%.3f, G=%.3g", n, period, settings.gain)
-    return scipy.fft.irfft(spectrum, n=n, axis=0, workers=thread_budget(), overwrite_x=True)
+    return FilteredVideo.of(scipy.fft.irfft(spectrum, n=n, axis=0, workers=thread_budget(), overwrite_x=True))
 
 
 def _filter_kept_frequencies(
     video: np.ndarray, kept: list[int], constants: list[float | None], freq_n: np.ndarray, h_n: np.ndarray,
     freq_r: np.ndarray, settings: FilterSettings,
-) -> np.ndarray:
-    """:func:`matched_filter` through a direct DFT at the ``kept`` rfft bins only (all others have H = 0).
+) -> FilteredVideo:
+    """:func:`filtered_video` through a direct DFT at the ``kept`` rfft bins only (all others have H = 0).
 
     ``X_b = sum_t x_t exp(-2 pi i b t / n)`` for the kept bins b (one matrix
     product), each plane filtered as in :func:`matched_filter`, and
     ``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))`` with ``c_b = 1/n`` for
     DC and Nyquist and ``2/n`` otherwise (what ``irfft`` does with the
-    other bins at 0).  ``freq_r`` (rows, cols): each plane's radial spatial
-    frequency, cycles/px.  Shape (n, rows, cols) float32.
+    other bins at 0), taken by :class:`FilteredVideo` where it is asked for.
+    ``freq_r`` (rows, cols): each plane's radial spatial frequency, cycles/px.
     """
     there = _forward_dft(video, kept)
     plane = np.empty(freq_r.shape, np.float32)
@@ -340,7 +362,7 @@ def _filter_kept_frequencies(
             there[0, j], there[1, j] = _spatially_filtered(there[:, j], freq_n[i], float(h_n[i]), freq_r, settings, plane)
         elif constant != 1.0:
             there[:, j] *= np.float32(constant)
-    return _inverse_dft(there, kept, video.shape[0])
+    return FilteredVideo(there, kept, video.shape[0])
 
 
 def _phases(kept: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -356,13 +378,130 @@ def _forward_dft(video: np.ndarray, kept: list[int]) -> np.ndarray:
     return (np.vstack([cos, -sin]).astype(np.float32) @ video.reshape(n, -1)).reshape(2, len(kept), rows, cols)
 
 
-def _inverse_dft(there: np.ndarray, kept: list[int], n: int) -> np.ndarray:
-    """``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))`` (``c_b`` 1/n at DC and Nyquist, else 2/n); (n, rows, cols) float32."""
+def _synthesis_matrix(kept: list[int], n: int) -> np.ndarray:
+    """``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))`` as a matrix on (Re, Im) of the kept bins: (n, 2B) float32.
+
+    ``c_b`` is 1/n at DC and Nyquist, else 2/n (what ``irfft`` does with the other bins at 0).
+    """
     bins = np.asarray(kept, np.float64)
     cos, sin = _phases(kept, n)
     weight = np.where((bins == 0) | (2 * bins == n), 1.0, 2.0) / n
-    back = np.hstack([(cos * weight[:, None]).T, (-sin * weight[:, None]).T]).astype(np.float32)  # (n, 2B)
-    return (back @ there.reshape(2 * len(kept), -1)).reshape((n,) + there.shape[2:])
+    return np.hstack([(cos * weight[:, None]).T, (-sin * weight[:, None]).T]).astype(np.float32)
+
+
+def _zeros_resident_where_written(shape: tuple[int, ...]) -> np.ndarray:
+    """float32 zeros of ``shape`` whose memory becomes resident only in the 4 kB pages written.
+
+    An anonymous private memory map, not ``np.zeros``: numpy asks the kernel
+    for 2 MB pages for large arrays, and a write anywhere in one makes all of
+    it resident, so the crop's rows of each (1.2 MB at 640x480) frame would
+    make nearly the whole video resident (measured: 285 MB for the 68 % of
+    the rows of F1's crop, 194 MB this way, for 0.03 s more CPU).
+    """
+    count = math.prod(shape)
+    if not hasattr(mmap, "MAP_ANONYMOUS"):  # not a POSIX system: ordinary zeros
+        return np.zeros(shape, np.float32)
+    pages = mmap.mmap(-1, max(4 * count, 1), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    return np.frombuffer(pages, np.float32, count=count).reshape(shape)
+
+
+class FilteredVideo:
+    """A matched-filtered video ``(n, rows, cols)`` float32, synthesised from its kept temporal frequencies on demand.
+
+    The filtered video is the inverse DFT of a few kept temporal
+    frequencies, ``x_t = sum_b c_b Re(X_b exp(2 pi i b t / n))``, one
+    matrix product per pixel's coefficients: a pixel's time series needs
+    its own ``X_b`` only.  So the frames are synthesised only where they
+    are asked for (rows of the frame, the first frames, a sample of grey
+    levels), each number the same as in the whole video (the same product
+    on a subset of its columns).  Rows once synthesised are kept, in one
+    ``(n, rows, cols)`` buffer whose other rows cost no memory until they
+    are asked for (:func:`_zeros_resident_where_written`).  Built by :func:`filtered_video` (or :meth:`of` for a
+    video that is already whole); holds ``2 B`` planes of float32 (B kept
+    frequencies).
+    """
+
+    def __init__(self, there: np.ndarray, kept: list[int], n: int) -> None:
+        self.shape = (int(n),) + tuple(int(v) for v in there.shape[2:])
+        # (2B, rows*cols): Re, then Im, of the kept bins; let go once every row is synthesised
+        self._there: np.ndarray | None = there.reshape(2 * len(kept), self.shape[1] * self.shape[2])
+        self._kept = list(kept)
+        self._back: np.ndarray | None = None  # the synthesis matrix (n, 2B), made on first use
+        self._video: np.ndarray | None = None  # the buffer of synthesised rows
+        self._done = np.zeros(self.shape[1], bool)  # which rows of it are synthesised
+
+    @classmethod
+    def of(cls, video: np.ndarray) -> FilteredVideo:
+        """A whole video ``(n, rows, cols)`` float32 (filtered at once, or not filtered) behind the same interface."""
+        out = cls(np.empty((2, 0) + video.shape[1:], np.float32), [], video.shape[0])
+        out._video = video
+        out._done[:] = True
+        return out
+
+    @property
+    def synthesised_rows(self) -> np.ndarray:
+        """Which rows of the frame are synthesised so far, shape (rows,) bool (a copy)."""
+        return self._done.copy()
+
+    def _synthesis(self) -> np.ndarray:
+        if self._back is None:
+            self._back = _synthesis_matrix(self._kept, self.shape[0])
+        return self._back
+
+    def rows(self, start: int, stop: int) -> np.ndarray:
+        """The video's buffer, shape (n, rows, cols), with at least rows ``start .. stop-1`` synthesised.
+
+        Rows not asked for yet hold 0: read only the rows asked for (the
+        flow of a crop reads the crop's).  The whole video once every row is.
+        """
+        if self._video is None:
+            whole = start <= 0 and stop >= self.shape[1]
+            self._video = np.empty(self.shape, np.float32) if whole else _zeros_resident_where_written(self.shape)
+        cols = self.shape[2]
+        missing = np.flatnonzero(~self._done[start:stop]) + start
+        if missing.size:
+            out = self._video.reshape(self.shape[0], -1)
+            back = self._synthesis()
+            # each maximal run of missing rows in one product, written in place
+            breaks = np.flatnonzero(np.diff(missing) > 1)
+            for first, last in zip(np.r_[missing[0], missing[breaks + 1]], np.r_[missing[breaks], missing[-1]]):
+                columns = slice(int(first) * cols, (int(last) + 1) * cols)
+                np.matmul(back, self._there[:, columns], out=out[:, columns])
+            self._done[start:stop] = True
+            if self._done.all():
+                self._there = None  # the whole video is here: its coefficients are not needed again
+        return self._video
+
+    def region(self, box: tuple[slice, slice]) -> np.ndarray:
+        """The video on ``box`` = (rows, cols) slices: shape (n, h, w) float32, a view (rows kept)."""
+        rows, cols = box
+        start, stop, _ = rows.indices(self.shape[1])
+        return self.rows(start, stop)[:, rows, cols]
+
+    def full(self) -> np.ndarray:
+        """The whole filtered video, shape (n, rows, cols) float32 (synthesised once, then kept)."""
+        return self.rows(0, self.shape[1])
+
+    def first_frames(self, count: int) -> np.ndarray:
+        """Frames ``0 .. count-1`` of the whole frame, shape (count, rows, cols) float32 (not kept)."""
+        count = max(0, min(int(count), self.shape[0]))
+        if self._done.all():
+            return self._video[:count]
+        return (self._synthesis()[:count] @ self._there).reshape((count,) + self.shape[1:])
+
+    def pixels(self, step: int) -> np.ndarray:
+        """Every ``step``-th pixel of the frame (in ``rows * cols`` order) in every frame, without the others.
+
+        Returns
+        -------
+        ndarray, shape (n, ceil(rows * cols / step)), float32
+            ``full().reshape(n, -1)[:, ::step]``.
+        """
+        n = self.shape[0]
+        step = max(1, int(step))
+        if self._done.all():
+            return self._video.reshape(n, -1)[:, ::step]
+        return self._synthesis() @ self._there[:, ::step]
 
 
 def _spatially_filtered(
@@ -401,6 +540,10 @@ class GainSeparatedFilter:
 
     def at_gain(self, gain: float) -> np.ndarray:
         """The filtered video at gain G, shape (n, rows, cols) float32 (what :func:`matched_filter` gives)."""
+        return self.video_at_gain(gain).full()
+
+    def video_at_gain(self, gain: float) -> FilteredVideo:
+        """The filtered video at gain G, synthesised where it is asked for (what :func:`filtered_video` gives)."""
         settings = _with_gain(self.settings, gain)
         n = self.shape[0]
         _, constants = _plane_constants(scipy.fft.rfftfreq(n), self.period, settings, self._r_max)
@@ -417,7 +560,7 @@ class GainSeparatedFilter:
             else:
                 there[:, j] = part
         log.debug("matched filter (gain-separated): T=%.3f, G=%.3g, %d frequencies", self.period, gain, len(kept))
-        return _inverse_dft(there, kept, n)
+        return FilteredVideo(there, kept, n)
 
 
 def gain_separated_filter(video: np.ndarray, period_frames: float,
@@ -441,8 +584,9 @@ def gain_separated_filter(video: np.ndarray, period_frames: float,
     freq_n, freq_r = _frequency_grids(x.shape)
     r_max = float(freq_r.max())
     h_n, constants = _plane_constants(freq_n, period, unit, r_max)
-    # every plane some gain keeps: H varies in space there, or H_n > 0 (G H_n >= the negligible level for some G)
-    kept = [i for i, c in enumerate(constants) if c is None or h_n[i] > 0]
+    # every plane some gain keeps: H varies in space there, is a constant other than 0 (the mean frame's 1),
+    # or H_n > 0 (G H_n >= the negligible level for some G)
+    kept = [i for i, c in enumerate(constants) if c is None or c != 0.0 or h_n[i] > 0]
     if len(kept) > SPARSE_PLANE_SHARE * len(freq_n):
         return None
     there = _forward_dft(x.astype(np.float32, copy=False), kept)
@@ -471,11 +615,15 @@ SPARSE_PLANE_SHARE = 0.4
 
 
 def _constant_plane(w: float, h_n: float, r_max: float, settings: FilterSettings) -> float | None:
-    """H on a plane where H_low (and H_high) are negligible everywhere, else None.
+    """H on a plane where it does not vary in space, else None.
 
-    Far from ``w_n = 0`` the H_low cone does not reach any spatial frequency
-    of the grid, so without H_high the plane is the constant ``G H_n``.
+    At ``w_n = 0`` H_low is 1 at every spatial frequency (the band
+    ``1 - H_high - H_low`` clips to 0), so H is 1 there at every G.  Far
+    from ``w_n = 0`` the H_low cone does not reach any spatial frequency of
+    the grid, so without H_high the plane is the constant ``G H_n``.
     """
+    if w == 0.0:
+        return 1.0
     if settings.v_max_px_per_frame is not None:
         return None
     reach = w - settings.v_min_px_per_frame * r_max

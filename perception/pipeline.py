@@ -75,7 +75,7 @@ from palpate.perception.lockin import (
     harmonic_images,
     lockin_displacement,
 )
-from palpate.perception.matched_filter import FilterSettings, gain_separated_filter, matched_filter
+from palpate.perception.matched_filter import FilteredVideo, FilterSettings, filtered_video, gain_separated_filter
 from palpate.perception.object_mask import fitted_pixels, mean_position_mask, object_mask
 from palpate.perception.preprocess import clahe, temporal_taper, whole_cycle_length
 from palpate.perception.statistics import (
@@ -139,8 +139,9 @@ OTHER_FLOW_WINDOW_PX = 8.0
 #: the DIS and Farneback backends quantise frames to 8 bits: the grey range mapped onto 0..255 runs between
 #: these percentiles of the video (0.1 and 99.9: a few saturated or dead pixels do not squeeze the range)...
 GREY_RANGE_PERCENTILES = (0.1, 99.9)
-#: ...estimated on about this many evenly spaced samples (the percentiles of a strided sample are as good
-#: as those of the whole video and cost a fraction of the time)
+#: ...estimated on about this many samples (every frame at evenly spaced pixels: the percentiles of such a
+#: sample are as good as those of the whole video, cost a fraction of its time, and of a filtered video need
+#: those pixels synthesised only)
 GREY_RANGE_SAMPLES = 1_000_000
 
 
@@ -341,7 +342,18 @@ class AnalysisResult:
     ``flow_region`` ``(x, y, w, h)`` (px of the analysed frames) is the crop
     the filtered video's flow was estimated on (None: the whole frame);
     ``flow`` and ``harmonics`` keep the full frame size, 0 outside it
-    (confidence 0: no information), so the mask never leaves it.
+    (confidence 0: no information), so the mask never leaves it.  The
+    matched filter's frames are synthesised only where they are used
+    (``filtered_video``, a :class:`~palpate.perception.matched_filter.FilteredVideo`):
+    the analysis needs the rows of ``flow_region``; ``filtered`` (the
+    whole video) is synthesised on first use and kept,
+    :meth:`filtered_in_flow_region` is what the flow saw.
+    ``nu_std``, ``center_std_px`` (RMS distance, px of the given frames) and
+    ``axis_std_deg`` are the standard uncertainties the clip's noise puts on
+    the lock-in's nu, p and a (the smooth model perturbed by each noise
+    frequency's refit); None for the paper's path, when not periodic, for a
+    given p or a, and when the lock-in found no smooth model.  They hold the
+    object mask fixed and do not cover the model's own bias.
     """
 
     periodic: bool
@@ -372,12 +384,27 @@ class AnalysisResult:
     frame_stats: FrameStatistics | None  # None for an ``energy_only`` analysis
     video: np.ndarray = field(repr=False)
     prepared: np.ndarray = field(repr=False)
-    filtered: np.ndarray = field(repr=False)
+    filtered_video: FilteredVideo = field(repr=False)
     flow: FlowField = field(repr=False)
     harmonics: HarmonicFit = field(repr=False)
     analysis_scale: float = 1.0
     estimator: str = "flow"
     flow_region: tuple[int, int, int, int] | None = None
+    nu_std: float | None = None
+    center_std_px: float | None = None
+    axis_std_deg: float | None = None
+
+    @property
+    def filtered(self) -> np.ndarray:
+        """The whole matched-filtered video, (n, rows, cols) float32 (synthesised on first use, then kept)."""
+        return self.filtered_video.full()
+
+    def filtered_in_flow_region(self) -> np.ndarray:
+        """The matched-filtered video on ``flow_region`` (the whole frame when None): what the flow saw.
+
+        Shape (n, h, w) float32, a view (no frame outside the region is synthesised).
+        """
+        return self.filtered_video.region(_box(self.flow_region, self.filtered_video.shape[1:]))
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready scalars (no arrays)."""
@@ -390,6 +417,9 @@ class AnalysisResult:
             "detection_snr": num(self.detection_snr),
             "snr_noise_floor": num(self.snr_noise_floor),
             "axis_confident": bool(self.axis_confident),
+            "nu_std": num(self.nu_std),
+            "center_std_px": num(self.center_std_px),
+            "axis_std_deg": num(self.axis_std_deg),
             "flow_method": self.flow_method,
             "nu_form": (
                 "lock-in displacement, smooth squeeze model (harmonic images first); nu_per_frame is the paper's eq. 7"
@@ -512,16 +542,15 @@ def analyze_video(
         prepared = temporal_taper(prepared, settings.taper_fraction)
     timings["prepare"] = clock() - start
     start = clock()
-    filtered = _filtered(prepared, period, settings, g, detection_cache)
+    filtered = _filtered(prepared, period, settings, g, detection_cache)  # its frames where the flow needs them
     timings["filter"] = clock() - start
     shape = clip.shape[1:]
     closing = None if stimulus_phase_rad is None else geometry.closing_phase(stimulus_phase_rad, period)
     if settings.estimator == "lockin":
         found = _lockin_findings(prepared, period, settings, roi, closing, timings)
-        start = clock()  # the paper's per-frame flow, on the object (or the given ROI) only
+        # the paper's per-frame flow, on the object (or the given ROI) only
         flow_region = _crop(found.roi, shape, settings) if found.periodic or roi is not None else None
-        flow = _filtered_flow(filtered, settings, flow_region)
-        timings["flow"] = clock() - start
+        flow = _filtered_flow(filtered, settings, flow_region, timings)
     else:
         found, flow, flow_region = _flow_findings(prepared, filtered, period, g, settings, roi, closing, timings,
                                                   detection_cache, geometry_given=energy_only or (
@@ -550,6 +579,12 @@ def analyze_video(
         abs_flow = float(frames.total_abs.mean())
     energy = found.energy * (g**2 if found.energy_is_unamplified else 1.0)
     timings["statistics"] = clock() - start
+    spread = _Spread(None, None, None)
+    if found.periodic and not energy_only and found.model is not None:
+        start = clock()
+        spread = _lockin_spread(found, mask, center, axis, closing, center_given=center_xy is not None,
+                                axis_given=axis_xy is not None)
+        timings["uncertainty"] = clock() - start
     if not found.periodic:
         notes.append(
             f"no periodic motion at T={period:.3f} frames (E/G^2={energy / g**2:.3g} px^2/frame^2, "
@@ -585,11 +620,14 @@ def analyze_video(
         frame_stats=frames,
         video=clip,
         prepared=prepared,
-        filtered=filtered,
+        filtered_video=filtered,
         flow=flow,
         harmonics=found.fit,
         estimator=settings.estimator,
         flow_region=flow_region,
+        nu_std=spread.nu_std,
+        center_std_px=spread.center_std_px,
+        axis_std_deg=spread.axis_std_deg,
     )
 
 
@@ -620,6 +658,8 @@ class _Findings:
     fit: HarmonicFit
     model_fit: HarmonicFit
     notes: list[str]
+    model: DisplacementModel | None = None  # the lock-in's smooth squeeze model nu is taken from
+    lockin: LockinDisplacement | None = None
 
 
 def _squeeze_geometry(
@@ -697,6 +737,7 @@ def _lockin_findings(
     periodic = snr >= settings.min_snr_over_floor and energy >= settings.min_energy_per_gain2 and not notes
     center, axis, confident, source = np.asarray(_roi_center(roi)), np.array([0.0, 1.0]), False, "default (vertical)"
     model_fit = fit
+    model = None
     if periodic:
         # p and a from the smooth model of the displacement (precision-weighted, robust), nu from it too
         metric = None
@@ -722,7 +763,7 @@ def _lockin_findings(
             roi = geometry.mask_bounding_box(mask)
     timings["geometry"] = time.perf_counter() - start
     return _Findings(mask, tuple(int(v) for v in roi), periodic, energy, True, snr, energy, snr, 1.0,
-                     center, axis, confident, source, fit, model_fit, notes)
+                     center, axis, confident, source, fit, model_fit, notes, model=model, lockin=lockin)
 
 
 def _recut_in_model_frame(
@@ -768,6 +809,131 @@ def _lockin_model(lockin: LockinDisplacement, mask: np.ndarray, trusted: np.ndar
     return model.shrunk(mask)  # a harmonic's fitted noise taken out (it would lower nu)
 
 
+@dataclass(frozen=True)
+class _Spread:
+    """Standard uncertainties of the lock-in's nu, p (px, radial) and a (deg); None where not estimated."""
+
+    nu_std: float | None
+    center_std_px: float | None
+    axis_std_deg: float | None
+
+
+def _lockin_spread(
+    found: _Findings, mask: np.ndarray, center_xy: np.ndarray, axis_xy: np.ndarray, closing: float | None,
+    *, center_given: bool, axis_given: bool,
+) -> _Spread:
+    """Standard uncertainties of the lock-in's nu, p and a: the clip's noise, and where the object's edge lies.
+
+    Noise: each draw of :meth:`DisplacementModel.noise_draws` (one per noise
+    frequency, what noise alone makes of the model) is added to the model,
+    and nu, p and a are taken from the perturbed model as from the model
+    itself (p and a by :func:`geometry.squeeze_geometry` unless given, nu by
+    :func:`cycle_averaged_statistics` over ``mask``); the RMS of the draws'
+    deviation from the unperturbed values is the noise's scatter through
+    every nonlinear step (magnitudes, the phase, p's stagnation point), and
+    the downward pull noise puts on nu shows in it too.
+
+    The object's edge: the same quantities over the mask grown and shrunk by
+    :data:`MASK_EDGE_PX`; half their difference is added in quadrature (the
+    noise draws hold the mask fixed, and nu is a ratio over the object's
+    pixels, so where its edge lies moves nu).
+
+    The estimator's own bias, which no noise shows: :data:`NU_SYSTEMATIC_STD`,
+    :data:`CENTER_SYSTEMATIC_PX` and :data:`AXIS_SYSTEMATIC_DEG`, added in
+    quadrature (a standard uncertainty of the second kind, measured on the
+    tune set of ``bench/bench_lockin_uncertainty.py``).
+
+    Everything runs on every :data:`SPREAD_STRIDE`-th row and column of the
+    grown mask's bounding box (a polynomial's change is as smooth as the
+    polynomial).  ``center_std_px`` is the RMS distance (both coordinates),
+    px of the analysed frames; ``axis_std_deg`` the RMS angle.  None for a
+    quantity that was given, or when the clip has too few noise frequencies.
+    """
+    model, lockin = found.model, found.lockin
+    draws = model.noise_draws() if model is not None and lockin is not None else np.zeros((0,))
+    if draws.shape[0] < MIN_SPREAD_DRAWS or not mask.any():
+        return _Spread(None, None, None)
+    grown = ndimage.binary_dilation(mask, iterations=MASK_EDGE_PX)
+    shrunk = ndimage.binary_erosion(mask, iterations=MASK_EDGE_PX)
+    rows, cols = np.nonzero(grown)
+    y0, x0 = int(rows.min()), int(cols.min())
+    window = (slice(y0, rows.max() + 1, SPREAD_STRIDE), slice(x0, cols.max() + 1, SPREAD_STRIDE))  # px grid
+    box, box_grown, box_shrunk = mask[window], grown[window], shrunk[window]
+    offset = np.array([x0, y0], np.float64)
+    # the model on the box's grid: grid point (i, j) is the frame's (x0 + stride i, y0 + stride j)
+    local = replace(model, origin=(model.origin - offset) / SPREAD_STRIDE, scale=model.scale / SPREAD_STRIDE)
+    y, x = np.nonzero(box_grown)
+    phi = local.basis(x, y)  # (m, J)
+    bare = replace(lockin, noise=lockin.noise[:0])  # the flow of a displacement only (its floor is not used)
+
+    def measure(coefficients: np.ndarray, where: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        displacement = np.zeros((coefficients.shape[0], *box.shape, 2), np.complex64)
+        displacement[:, y, x, :] = np.einsum("mj,kjc->kmc", phi, coefficients)
+        fit = bare.flow_fit(displacement)
+        center, axis = (center_xy - offset) / SPREAD_STRIDE, axis_xy
+        if not (center_given and axis_given):
+            try:
+                shape = geometry.squeeze_geometry(fit.amplitude(1), where, closing_phase_rad=closing,
+                                                  min_singular_share=LOCKIN_MIN_SINGULAR_SHARE)
+            except InputError:
+                return None
+            center = center if center_given else shape.center_xy
+            axis = axis if axis_given else shape.axis_xy
+        nu = cycle_averaged_statistics(fit, unit_fields(box.shape, center, axis), where)["par_a"]
+        return (nu, center, axis) if math.isfinite(nu) else None
+
+    central = measure(model.coefficients, box)
+    perturbed = [m for m in (measure(model.coefficients + d, box) for d in draws) if m is not None]
+    if central is None or len(perturbed) < MIN_SPREAD_DRAWS:
+        return _Spread(None, None, None)
+    edges = [measure(model.coefficients, where) for where in (box_grown, box_shrunk) if where.any()]
+    edges = [m for m in edges if m is not None]
+    nu_std, p_std, a_std = _rms_deviation(central, perturbed)
+    if len(edges) == 2:  # half the change from the shrunk to the grown edge, added in quadrature
+        nu_edge, p_edge, a_edge = _rms_deviation(edges[0], edges[1:])
+        nu_std, p_std, a_std = (math.hypot(s, e / 2.0)
+                                for s, e in ((nu_std, nu_edge), (p_std, p_edge), (a_std, a_edge)))
+    p_std *= SPREAD_STRIDE  # grid px to px
+    nu_std = math.hypot(nu_std, NU_SYSTEMATIC_STD)
+    p_std, a_std = math.hypot(p_std, CENTER_SYSTEMATIC_PX), math.hypot(a_std, AXIS_SYSTEMATIC_DEG)
+    return _Spread(nu_std, None if center_given else p_std, None if axis_given else a_std)
+
+
+def _rms_deviation(reference: tuple[float, np.ndarray, np.ndarray],
+                   others: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
+    """RMS deviation of ``(nu, p, a)`` triples from a reference: nu, the distance of p, the angle of a (deg)."""
+    nu0, p0, a0 = reference
+    nu = math.sqrt(float(np.mean([(nu - nu0) ** 2 for nu, _, _ in others])))
+    p = math.sqrt(float(np.mean([np.sum((p - p0) ** 2) for _, p, _ in others])))
+    # a is a line, not a direction: the angle between two axes lies in [0, 90] deg
+    angles = [math.degrees(math.acos(min(1.0, abs(float(a @ a0))))) for _, _, a in others]
+    return nu, p, math.sqrt(float(np.mean(np.square(angles))))
+
+
+#: the fewest noise-frequency draws an uncertainty is given from: the RMS of m draws is within about
+#: 1 / sqrt(2 m) of the truth (25 % for 8; the lock-in takes up to 12), fewer are not worth reporting
+MIN_SPREAD_DRAWS = 8
+
+#: the uncertainties are taken on every second row and column of the object: a quarter of the cost, and the
+#: noise draws' change of the model is a polynomial, as smooth as the model
+SPREAD_STRIDE = 2
+
+#: how far the object's found edge may lie from its true one, px: the sensitivity of nu, p and a to the edge
+#: is taken by growing and shrinking the mask this much.  On the tune cells of
+#: bench/bench_lockin_uncertainty.py the found edge lies 1.3-4.4 px from the true one (median 3) where the
+#: mask is right (IoU >= 0.9); 2 px is one standard deviation of a spread of that size
+MASK_EDGE_PX = 2
+
+#: the lock-in's own bias, as standard uncertainties added to what noise and the edge do: the RMS over the
+#: tune cells of bench/bench_lockin_uncertainty.py (8 cells x 4 noise seeds, the one whose mask failed left
+#: out) of each cell's mean nu error (0.0041: a jaw's edge or a flat corner left in or out of the object
+#: moves nu by up to 0.008 with any noise), RMS p error (2.1 px: with little bulge, p across a is weakly
+#: fixed) and RMS a error (0.19 deg)
+NU_SYSTEMATIC_STD = 0.004
+CENTER_SYSTEMATIC_PX = 2.0
+AXIS_SYSTEMATIC_DEG = 0.2
+
+
 def _weighted_energy(fit: HarmonicFit, mask: np.ndarray, precision: np.ndarray) -> tuple[float, float]:
     """E above the noise floor, and the SNR over that floor (noise ~ 1), each pixel weighted by its precision.
 
@@ -793,7 +959,7 @@ def _weighted_energy(fit: HarmonicFit, mask: np.ndarray, precision: np.ndarray) 
 
 def _flow_findings(
     prepared: np.ndarray,
-    filtered: np.ndarray,
+    filtered: FilteredVideo,
     period: float,
     g: float,
     settings: AnalysisSettings,
@@ -839,14 +1005,12 @@ def _flow_findings(
         if opinion is not None:
             locked, (region, detection_snr, snr_floor) = True, opinion
     timings["detection"] = time.perf_counter() - start
-    start = time.perf_counter()
     crop = None
     if given_roi:
         crop = _crop(roi, shape, settings)
     elif locked:
         crop = _crop(geometry.mask_bounding_box(region), shape, settings)
-    flow = _filtered_flow(filtered, settings, crop)
-    timings["flow"] = time.perf_counter() - start
+    flow = _filtered_flow(filtered, settings, crop, timings)
     start = time.perf_counter()
     fit = fit_harmonics(flow.flow, period, settings.n_harmonics, region=crop)
     box = _box(crop, shape)
@@ -956,11 +1120,22 @@ def _crop(roi: tuple[int, int, int, int], shape: tuple[int, int],
     return None if grown == (0, 0, shape[1], shape[0]) else grown
 
 
-def _filtered_flow(filtered: np.ndarray, settings: AnalysisSettings,
-                   crop: tuple[int, int, int, int] | None) -> FlowField:
-    """The filtered video's flow on ``crop`` (None: the whole frame), full frame size, 0 outside."""
+def _filtered_flow(filtered: FilteredVideo, settings: AnalysisSettings, crop: tuple[int, int, int, int] | None,
+                   timings: dict[str, float]) -> FlowField:
+    """The filtered video's flow on ``crop`` (None: the whole frame), full frame size, 0 outside.
+
+    Only the crop's rows of the filtered video are synthesised (added to
+    ``timings["filter"]``; the flow's own time is ``timings["flow"]``).
+    """
+    start = time.perf_counter()
+    rows = _box(crop, filtered.shape[1:])[0]
+    frames = filtered.rows(rows.start, rows.stop)  # the crop's rows; the flow reads the crop of them only
     params = _flow_params(filtered, settings)
-    return estimate_flow(filtered, settings.flow, informed_init=settings.informed_init, region=crop, **params)
+    timings["filter"] = timings.get("filter", 0.0) + time.perf_counter() - start
+    start = time.perf_counter()
+    flow = estimate_flow(frames, settings.flow, informed_init=settings.informed_init, region=crop, **params)
+    timings["flow"] = time.perf_counter() - start
+    return flow
 
 
 def _resize_frames(video: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -1025,6 +1200,8 @@ def _analyze_resized(
     result.energy /= length**2
     result.energy_per_gain2 /= length**2
     result.detection_energy /= length**2
+    if result.center_std_px is not None:
+        result.center_std_px /= length
     result.analysis_scale = length
     result.timings = {"resize": resize_s, **result.timings}
     return result
@@ -1108,11 +1285,14 @@ class DetectionCache:
         """The unfiltered flow's energy maps of ``prepared`` (:func:`_flow_detection`), kept likewise."""
         return self._kept_or_computed("flow", _flow_detection, prepared, period, settings)
 
-    def filtered_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings, gain: float) -> np.ndarray:
+    def filtered_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings,
+                     gain: float) -> FilteredVideo:
         """``prepared`` matched-filtered at ``gain`` (:func:`_filtered`), the filter's G-independent parts kept."""
         parts = self._kept_or_computed(
             "filter", lambda v, t, s: gain_separated_filter(v, t, s.filter), prepared, period, settings)
-        return matched_filter(prepared, period, settings.filter, gain=gain) if parts is None else parts.at_gain(gain)
+        if parts is None:
+            return filtered_video(prepared, period, settings.filter, gain=gain)
+        return parts.video_at_gain(gain)
 
     def metric_for(self, prepared: np.ndarray, period: float, settings: AnalysisSettings,
                    box: tuple[slice, slice]) -> np.ndarray:
@@ -1244,25 +1424,46 @@ def _variance(video: np.ndarray) -> np.ndarray:
     return np.maximum(squares / n - mean * mean, 0.0).reshape(video.shape[1:])
 
 
-def _flow_params(video: np.ndarray, settings: AnalysisSettings) -> dict[str, Any]:
-    """The backend's keyword arguments; for the 8-bit backends the grey range of ``video`` unless given."""
+def _flow_params(video: np.ndarray | FilteredVideo, settings: AnalysisSettings) -> dict[str, Any]:
+    """The backend's keyword arguments; for the 8-bit backends the grey range of ``video`` unless given.
+
+    The range is the whole video's, from every frame's grey levels at evenly
+    spaced pixels (:func:`_pixel_step`): of a filtered video only those
+    pixels are synthesised, so the flow of a crop sees the grey levels the
+    whole frame's would.
+    """
     params = dict(settings.flow_params)
     if settings.flow in ("dis", "farneback"):
-        sample = video.reshape(-1)[:: max(1, video.size // GREY_RANGE_SAMPLES)]
+        n, rows, cols = video.shape
+        step = _pixel_step(n, rows, cols)
+        sample = video.pixels(step) if isinstance(video, FilteredVideo) else video.reshape(n, -1)[:, ::step]
         low, high = np.percentile(sample, GREY_RANGE_PERCENTILES)
         params.setdefault("low", float(low))
         params.setdefault("high", float(high))
     return params
 
 
+def _pixel_step(n: int, rows: int, cols: int) -> int:
+    """Stride over a frame's ``rows * cols`` pixels for about :data:`GREY_RANGE_SAMPLES` grey levels in n frames.
+
+    Coprime to ``cols``, so the sampled pixels do not line up in a few
+    columns but move along each row from one row to the next.
+    """
+    step = max(1, (n * rows * cols) // GREY_RANGE_SAMPLES)
+    while step > 1 and math.gcd(step, cols) > 1:
+        step += 1
+    return step
+
+
 def _filtered(prepared: np.ndarray, period: float, settings: AnalysisSettings, gain: float,
-              cache: DetectionCache | None) -> np.ndarray:
-    """The matched-filtered video at ``gain`` ((n, rows, cols) float32); ``prepared`` itself without the filter."""
+              cache: DetectionCache | None) -> FilteredVideo:
+    """The matched-filtered video at ``gain`` ((n, rows, cols) float32, synthesised where it is asked for);
+    ``prepared`` itself without the filter."""
     if not settings.apply_filter:
-        return prepared
+        return FilteredVideo.of(prepared)
     if cache is not None:
         return cache.filtered_for(prepared, period, settings, gain)
-    return matched_filter(prepared, period, settings.filter, gain=gain)
+    return filtered_video(prepared, period, settings.filter, gain=gain)
 
 
 def _structure_metric(video: np.ndarray, settings: AnalysisSettings) -> np.ndarray:

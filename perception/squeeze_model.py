@@ -75,6 +75,8 @@ class DisplacementModel:
     noise_coefficients : ndarray, shape (M, J, 2), complex128, optional
         The same fit (same weights) of the displacements at the noise
         frequencies: M draws of what noise alone makes of the model, px.
+    gain : ndarray, shape (K,), optional
+        The Wiener gain :meth:`shrunk` scaled each harmonic by (None: not shrunk).
     """
 
     coefficients: np.ndarray
@@ -82,6 +84,7 @@ class DisplacementModel:
     scale: float
     degree: int
     noise_coefficients: np.ndarray | None = None
+    gain: np.ndarray | None = None
 
     def basis(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Monomials at points: shape (m, J)."""
@@ -126,7 +129,28 @@ class DisplacementModel:
         """
         snr = self.harmonic_snr(mask)
         gain = np.where(np.isfinite(snr), np.clip(1.0 - 1.0 / np.maximum(snr, 1e-300), 0.0, 1.0), 1.0)
-        return replace(self, coefficients=self.coefficients * gain[:, None, None])
+        return replace(self, coefficients=self.coefficients * gain[:, None, None], gain=gain)
+
+    def noise_draws(self) -> np.ndarray:
+        """What noise alone does to the coefficients, one draw per noise frequency: shape (M, K, J, 2) complex.
+
+        Draw m gives harmonic k the refit of noise frequency ``(m + k) mod M``
+        (:attr:`noise_coefficients`): noise at different frequencies is
+        independent, as it is at the K harmonics, and a harmonic image is the
+        same projection of the frames as a noise frequency's, so each draw is
+        a sample of the error the harmonics' own noise put into
+        :attr:`coefficients`.  A shrunk model's draws are scaled by its
+        :attr:`gain` as its coefficients were.  Empty (M = 0) without noise
+        frequencies.
+        """
+        k_count, terms = self.coefficients.shape[:2]
+        if self.noise_coefficients is None or self.noise_coefficients.shape[0] == 0:
+            return np.zeros((0, k_count, terms, 2), np.complex128)
+        m_count = self.noise_coefficients.shape[0]
+        pick = (np.arange(m_count)[:, None] + np.arange(k_count)[None, :]) % m_count  # (M, K)
+        draws = self.noise_coefficients[pick]  # (M, K, J, 2)
+        gain = np.ones(k_count) if self.gain is None else np.asarray(self.gain, np.float64)
+        return draws * gain[None, :, None, None]
 
 
 def fit_displacement_model(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -334,6 +335,32 @@ def test_flow_on_the_detected_crop_gives_the_whole_frame_analysis(f1_small_in_fr
         assert cropped.energy == pytest.approx(whole.energy, rel=0.03)
         if geometry:  # on the object itself, nu is the truth's (the automatic ROI also holds the jaws)
             assert cropped.nu == pytest.approx(truth, abs=0.01)
+
+
+def test_the_filtered_frames_are_synthesised_on_the_flow_crop_only_with_the_whole_frames_numbers(f1_small_in_frame):
+    """The analysis synthesises the filtered video's rows of the crop only; the flow there, the grey range of the
+    8-bit backends and ``filtered`` (on demand) are those of the whole filtered video (float32 rounding)."""
+    from palpate.perception import pipeline
+    from palpate.perception.flow import estimate_flow
+    from palpate.perception.matched_filter import matched_filter
+
+    clip = f1_small_in_frame
+    result = analyze_video(clip.video, PERIOD)
+    x, y, w, h = result.flow_region
+    rows = clip.video.shape[1]
+    assert 0 < y and y + h < rows  # the crop leaves rows out: the test can tell
+    assert result.filtered_video.synthesised_rows.tolist() == [y <= r < y + h for r in range(rows)]
+    settings = pipeline.DEFAULT_ANALYSIS
+    whole = matched_filter(result.prepared, PERIOD, settings.filter, gain=result.gain)
+    atol = 1e-4 * float(np.abs(whole).max())
+    np.testing.assert_allclose(result.filtered_in_flow_region(), whole[:, y : y + h, x : x + w], rtol=0, atol=atol)
+    flow = estimate_flow(whole, settings.flow, region=result.flow_region)
+    np.testing.assert_allclose(result.flow.flow, flow.flow, rtol=0, atol=1e-4)
+    dis = replace(settings, flow="dis")
+    for key, value in pipeline._flow_params(whole, dis).items():
+        assert pipeline._flow_params(result.filtered_video, dis)[key] == pytest.approx(value, abs=atol)
+    np.testing.assert_allclose(result.filtered, whole, rtol=0, atol=atol)
+    assert np.abs(whole - result.prepared).max() > 1.0  # the filter changed the video: the comparisons can fail
 
 
 def test_detection_from_the_video_spectrum_refuses_noise_and_another_period(f1_clip):

@@ -10,6 +10,7 @@ from palpate.perception.matched_filter import (
     FilterPreset,
     FilterSettings,
     filter_response,
+    filtered_video,
     gain_separated_filter,
     harmonic_response,
     matched_filter,
@@ -203,3 +204,23 @@ def test_the_filter_passes_the_mean_frame_unchanged_at_every_gain(rng):
     for gain in (1.0, 16.0):
         out = matched_filter(video, PERIOD, FilterSettings(max_harmonic=2), gain=gain)
         np.testing.assert_allclose(out.mean(axis=0), video.mean(axis=0), atol=1e-3)
+
+
+def test_a_filtered_video_synthesised_in_parts_holds_the_whole_filtered_videos_numbers(rng):
+    """Rows, pixels and first frames of a :class:`FilteredVideo` are those of the whole filtered video (float32
+    rounding), rows outside the one asked for are not synthesised, and the gain-separated filter's are the same."""
+    video = _moving_grating(120, (30, 40), 120 / 8, 0.5) + rng.normal(0, 2.0, (120, 30, 40)).astype(np.float32)
+    settings = FilterSettings(gain=8.0, max_harmonic=2)
+    whole = matched_filter(video, 120 / 8, settings)
+    box = (slice(7, 19), slice(5, 33))
+    parts = gain_separated_filter(video, 120 / 8, settings)
+    for lazy in (filtered_video(video, 120 / 8, settings), parts.video_at_gain(8.0)):
+        atol = 1e-4 * float(np.abs(whole).max())  # float32 rounding of grey levels ~128
+        np.testing.assert_allclose(lazy.region(box), whole[:, 7:19, 5:33], rtol=0, atol=atol)
+        assert lazy.synthesised_rows.tolist() == [7 <= r < 19 for r in range(30)]
+        np.testing.assert_allclose(lazy.pixels(7), whole.reshape(120, -1)[:, ::7], rtol=0, atol=atol)
+        np.testing.assert_allclose(lazy.first_frames(9), whole[:9], rtol=0, atol=atol)
+        assert not lazy.synthesised_rows[:7].any()  # neither of those synthesised rows for good
+        np.testing.assert_allclose(lazy.full(), whole, rtol=0, atol=atol)  # the rows kept and the rest
+        assert lazy.synthesised_rows.all()
+    assert np.abs(whole - video).max() > 1.0  # the filter changed the video: the comparisons can fail

@@ -253,3 +253,28 @@ def test_a_clip_without_a_known_period_is_one_line_and_exit_2(clip_folder, tmp_p
     assert len(err.splitlines()) == 1 and "--period-frames" in err and not (tmp_path / "bare.report.html").exists()
     assert main(["report", str(bare), "--period-frames", "16", "--set", "nonsense=1"]) == 2
     assert "nonsense" in capsys.readouterr().err  # (the browser test writes this clip's page with --period-frames)
+
+
+def test_the_clips_right_half_is_the_matched_filter_of_the_analysed_frames():
+    """The right half is the filtered video's first frames (synthesised for the clip only) at the analysis's gain,
+    or at MIN_SHOWN_GAIN when that is lower, on the raw half's grey scale: the whole filtered video's numbers."""
+    from palpate.mocks.catalogue import get_object
+    from palpate.mocks.render import render_clip
+    from palpate.perception.matched_filter import matched_filter
+    from palpate.perception.pipeline import DEFAULT_ANALYSIS, analyze_video
+    from palpate.policy.cli.report_clip import GREY_PERCENTILES, magnified_clip
+
+    period = 12.5
+    clip = render_clip(get_object("F1"), amplitude_mm=1.0, period_frames=period, n_frames=100, size=(96, 64))
+    for gain, shown in ((8.0, 8.0), (1.0, MIN_SHOWN_GAIN)):
+        result = analyze_video(clip.video, period, gain=gain)
+        frames = magnified_clip(result, settings_filter=DEFAULT_ANALYSIS.filter)
+        assert frames.gain == shown and len(frames.png) == round(CLIP_CYCLES * period)
+        whole = matched_filter(result.prepared, period, DEFAULT_ANALYSIS.filter, gain=shown)
+        lo, hi = np.percentile(result.video[: len(frames.png)], GREY_PERCENTILES)
+        expected = np.clip((whole[: len(frames.png)] - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+        right = np.stack([cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)[:, 96:]
+                          for png in frames.png])
+        difference = np.abs(right.astype(np.int16) - expected)
+        assert difference.max() <= 1 and np.mean(difference == 0) > 0.99  # a level flips only at float32 rounding
+        assert np.abs(whole - result.prepared).max() > 5.0  # the filtered half is not the raw one: this can fail

@@ -110,3 +110,41 @@ def test_a_few_strong_edges_with_the_wrong_motion_barely_move_the_fit(degree):
     inner = (slice(5, -5), slice(5, -5))
     error = np.abs(model.evaluate(SHAPE)[0][inner] - truth[0][inner]).max()
     assert error <= 0.12 * np.abs(truth[0][inner]).max()
+
+
+def test_the_noise_draws_scatter_as_the_fit_itself_does_over_noise_seeds():
+    """Each noise frequency's refit is a draw of the error noise puts into the model's coefficients.
+
+    Over 40 clips of the same squeeze with fresh noise (the solve's per-pixel covariance S^-1), the RMS
+    error of the fitted coefficients against the truth matches the RMS of the draws within 25 %
+    (12 draws a clip: 480 in all), per harmonic, monomial and component (12 ratios: each RMS error, of
+    40 complex samples, is within 11 % of its expectation with one standard deviation).  A shrunk model's draws are
+    its gain times the unshrunk model's.
+    """
+    rng = np.random.default_rng(5)
+    s = _structure(rng)
+    chol = np.linalg.cholesky(np.linalg.inv(s))
+    mask = np.zeros(SHAPE, bool)
+    mask[15:45, 20:60] = True  # 1200 pixels: fast
+    truth = fit_displacement_model(_affine_field(2), s, mask, degree=1, robust_iterations=0).coefficients
+
+    def noise(count: int) -> np.ndarray:  # chol @ white in the mask, written out (a lower triangle)
+        white = (rng.normal(size=(count, 30, 40, 2)) + 1j * rng.normal(size=(count, 30, 40, 2))) * 0.05
+        out = np.zeros((count, *SHAPE, 2), np.complex128)
+        low = chol[15:45, 20:60]
+        out[:, 15:45, 20:60] = low[None, ..., 0] * white[..., :1]
+        out[:, 15:45, 20:60, 1] += low[None, ..., 1, 1] * white[..., 1]
+        return out
+
+    errors, draws = [], []
+    for _ in range(40):
+        model = fit_displacement_model(_affine_field(2) + noise(2), s, mask, degree=1, noise=noise(12))
+        errors.append(model.coefficients - truth)
+        draws.append(model.noise_draws())
+    rms_error = np.sqrt(np.mean(np.abs(np.array(errors)) ** 2, axis=0))  # (K, J, 2)
+    rms_draw = np.sqrt(np.mean(np.abs(np.concatenate(draws)) ** 2, axis=0))
+    assert draws[0].shape == (12, 2, 3, 2)
+    assert np.all(rms_draw / rms_error > 0.75) and np.all(rms_draw / rms_error < 1.25)
+    kept = model.shrunk(mask)
+    assert kept.gain[0] > 0.99 and kept.gain[1] < 1.0  # the undriven second harmonic is shrunk
+    assert np.allclose(kept.noise_draws(), model.noise_draws() * kept.gain[None, :, None, None])

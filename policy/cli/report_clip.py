@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from palpate.perception.matched_filter import FilterSettings, matched_filter
+from palpate.perception.matched_filter import FilterSettings, filtered_video
 from palpate.perception.pipeline import AnalysisResult
 
 __all__ = ["ClipFrames", "magnified_clip", "MAX_CLIP_FRAMES", "MAX_CLIP_WIDTH_PX", "CLIP_CYCLES"]
@@ -64,21 +64,23 @@ def magnified_clip(result: AnalysisResult, fps: float | None = None, settings_fi
     Parameters
     ----------
     result : AnalysisResult
-        ``video`` (n, rows, cols) and ``filtered`` (n, rows, cols) of one analysis.
+        ``video`` (n, rows, cols) and ``filtered_video`` (n, rows, cols) of one analysis (only the clip's
+        first frames of it are synthesised).
     fps : float, optional
         Frame rate of the recording, Hz (playback is at it, capped at MAX_PLAYBACK_FPS); default 15.
     settings_filter : FilterSettings, optional
         The analysis's filter: when its gain was under MIN_SHOWN_GAIN the prepared video is filtered
         again at MIN_SHOWN_GAIN for the clip (default: Table I values).
     """
-    raw, filtered = np.asarray(result.video, np.float32), np.asarray(result.filtered, np.float32)
+    raw = np.asarray(result.video, np.float32)
+    source = result.filtered_video
     gain = float(result.gain)
     if gain < MIN_SHOWN_GAIN:
         gain = MIN_SHOWN_GAIN
-        filtered = matched_filter(np.asarray(result.prepared, np.float32), result.period_frames,
-                                  settings_filter or FilterSettings(), gain=gain)
-    count = min(len(raw), len(filtered), MAX_CLIP_FRAMES,
-                max(2, int(round(CLIP_CYCLES * result.period_frames))))
+        source = filtered_video(np.asarray(result.prepared, np.float32), result.period_frames,
+                                settings_filter or FilterSettings(), gain=gain)
+    count = min(len(raw), source.shape[0], MAX_CLIP_FRAMES, max(2, int(round(CLIP_CYCLES * result.period_frames))))
+    filtered = source.first_frames(count)  # the clip's frames only
     lo, hi = np.percentile(raw[:count], GREY_PERCENTILES)
     scale = 255.0 / max(float(hi - lo), 1e-6)
     rows, cols = raw.shape[1:]

@@ -587,19 +587,24 @@ def analyze_window(
     phase = video_phase(rec, achieved) if achieved is not None else None
     result = analyze_video(video, period_frames, settings, gain=gain, stimulus_phase_rad=phase,
                            detection_cache=detection_cache, energy_only=energy_only, **(geometry or {}))
-    return WindowAnalysis(result, achieved, float(period_frames), source, _clip_fraction(result.filtered))
+    # clipping is measured where the flow reads the amplified video (its crop): a saturated grey level there
+    # corrupts the flow every statistic comes from, one outside it reaches no output
+    clip = _clip_fraction(result.filtered_in_flow_region())
+    return WindowAnalysis(result, achieved, float(period_frames), source, clip)
 
 
 def _clip_fraction(filtered: np.ndarray) -> float:
-    """Share of the amplified video's grey levels outside ``GREY_RANGE``."""
+    """Share of the amplified video's grey levels outside ``GREY_RANGE`` (over the frames and pixels given)."""
     low, high = GREY_RANGE
     if not filtered.size or (float(filtered.min()) >= low and float(filtered.max()) <= high):
         return 0.0  # two reductions instead of two comparisons' masks: most windows clip nothing
     return float(np.mean((filtered < low) | (filtered > high)))
 
 
-def observation(rec: WindowRecording, analysis: WindowAnalysis, null_energy: float = 0.0) -> Observation:
-    """The ramp's view of an analysis (``null_energy``: E of the still reference at the same gain)."""
+def observation(rec: WindowRecording, analysis: WindowAnalysis,
+                null_energy: float | Callable[[], float] = 0.0) -> Observation:
+    """The ramp's view of an analysis (``null_energy``: E of the still reference at the same gain, or a callable
+    giving it that the ramp calls only if it needs it)."""
     r = analysis.result
     return Observation(
         amplitude_mm=rec.amplitude_mm,
@@ -608,6 +613,6 @@ def observation(rec: WindowRecording, analysis: WindowAnalysis, null_energy: flo
         snr=float(r.snr),
         flow_abs=float(r.abs_flow),
         clip_fraction=analysis.clip_fraction,
-        null_energy=float(null_energy),
+        null_energy=null_energy if callable(null_energy) else float(null_energy),
         periodic=bool(r.periodic),
     )

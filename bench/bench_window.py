@@ -17,7 +17,11 @@ Two figures, both honest, for different questions:
   reference's E lazily (only at the gains whose ramp decision turns on it);
   ``--null-energy eager lazy`` also runs it with the reference read at every
   gain tried (the loop before it was lazy), in the same process: the same
-  decisions, the cost of the analyses laziness leaves out.
+  decisions, the cost of the analyses laziness leaves out.  The loop runs
+  with freed memory kept in the process, as the ``palpate`` command keeps it
+  (:func:`palpate.heap.keep_freed_memory`); ``--heap kept default`` also
+  runs it with glibc's defaults (freed arrays handed back to the kernel and
+  faulted in again), interleaved per object.
 - **the fixed sweep** (``--gains``, default G = 1, 4, 16): one window of the
   soft foam F1 (4 cycles of 15 frames at 60 fps: 1 s of recording) is
   recorded on the mock rig and analysed at every gain given, once without
@@ -36,18 +40,20 @@ Each size is measured with every flow backend given (default: the paper's
 LK and OpenCV's DIS).  The machine may be shared: compare figures of one run.
 
 Run: ``.venv/bin/python bench/bench_window.py [--sizes 128x96 320x240 640x480] [--flows lk dis] [--repeat 3]
-[--loop-objects F1 C2] [--reference energy full] [--null-energy eager lazy]``
+[--loop-objects F1 C2] [--reference energy full] [--null-energy eager lazy] [--heap kept default]``
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import time
 from collections.abc import Callable
 from typing import Any
 
+from palpate.heap import kept_heap
 from palpate.perception.pipeline import DetectionCache
 from palpate.policy.loop import probe as probe_module
 from palpate.policy.loop.contact import find_contact
@@ -222,6 +228,9 @@ def main() -> None:
     parser.add_argument("--null-energy", nargs="+", choices=["lazy", "eager"], default=["lazy"],
                         help="when the loop reads the still reference's E: only where the ramp needs it (the loop's) "
                              "or at every gain tried; several: interleaved per object, in one process")
+    parser.add_argument("--heap", nargs="+", choices=["kept", "default"], default=["kept"],
+                        help="freed memory kept in the process (the palpate command's) or glibc's defaults; "
+                             "several: interleaved per object, in one process")
     args = parser.parse_args()
     logging.getLogger("palpate").setLevel(logging.ERROR)
     sizes = [(text, tuple(int(v) for v in text.split("x"))) for text in args.sizes]
@@ -232,21 +241,22 @@ def main() -> None:
     if args.loop_objects:
         print("the real loop (run_probe on the mock rig): per window, the gains its ramp tried, the still reference's "
               "gains analysed for it, analysis seconds / recording seconds (cpu s: all threads of the process)")
-        print(f"{'size':>9} {'flow':>5} {'object':>6} {'ref':>11} {'window':>6} {'gains':>10} {'ref gains':>10} "
+        print(f"{'size':>9} {'flow':>5} {'object':>6} {'ref':>18} {'window':>6} {'gains':>10} {'ref gains':>10} "
               f"{'record s':>8} {'analysis s':>10} {'cpu s':>7} {'ref cpu s':>9} {'ratio':>6}")
-        for (text, size), flow, obj, kind, when in ((s, f, o, m, n) for s in sizes for f in args.flows
-                                                    for o in args.loop_objects for m in args.reference
-                                                    for n in args.null_energy):
-            windows, status = loop_costs(size, obj, flow, kind, when)
-            mode = f"{kind}/{when}"
+        for (text, size), flow, obj, kind, when, heap in (
+                (s, f, o, m, n, h) for s in sizes for f in args.flows for o in args.loop_objects
+                for m in args.reference for n in args.null_energy for h in args.heap):
+            with kept_heap() if heap == "kept" else contextlib.nullcontext():
+                windows, status = loop_costs(size, obj, flow, kind, when)
+            mode = f"{kind}/{when}/{heap}"
             for w in windows:
-                print(f"{text:>9} {flow:>5} {obj:>6} {mode:>11} {w.index:>6} {_gains(w.gains):>10} "
+                print(f"{text:>9} {flow:>5} {obj:>6} {mode:>18} {w.index:>6} {_gains(w.gains):>10} "
                       f"{_gains(w.reference_gains):>10} {w.recording_s:>8.2f} {w.seconds:>10.3f} {w.cpu_seconds:>7.2f} "
                       f"{w.reference_cpu_seconds:>9.2f} {w.seconds / w.recording_s:>6.2f}", flush=True)
             later = [w.seconds / w.recording_s for w in windows[1:]]
-            print(f"{text:>9} {flow:>5} {obj:>6} {mode:>11} status {status}; window 0 {windows[0].seconds / windows[0].recording_s:.2f}x"
+            print(f"{text:>9} {flow:>5} {obj:>6} {mode:>18} status {status}; window 0 {windows[0].seconds / windows[0].recording_s:.2f}x"
                   + (f", later windows {min(later):.2f}-{max(later):.2f}x" if later else "")
-                  if windows else f"{text:>9} {flow:>5} {obj:>6} {mode:>11} status {status}; no window analysed", flush=True)
+                  if windows else f"{text:>9} {flow:>5} {obj:>6} {mode:>18} status {status}; no window analysed", flush=True)
     if not args.no_sweep:
         print("the fixed sweep: one window of F1 analysed at every gain given (no reference analyses)")
         print(f"{'size':>9} {'flow':>5} {'reuse':>5} {'frames':>6} {'record s':>8} {'stimulus s':>10} "

@@ -237,9 +237,18 @@ def report_error(command: str, exc: BaseException) -> int:
 
 
 def console() -> None:
-    """The ``palpate`` console script: :func:`main`, then exit with its code, late signals held."""
+    """The ``palpate`` console script: :func:`main`, then exit with its code, late signals held.
+
+    Freed memory stays in the process (:func:`palpate.heap.keep_freed_memory`):
+    an analysis frees and allocates arrays of hundreds of MB stage after
+    stage and the loop window after window, and memory handed back to the
+    kernel is faulted in again page by page (measured: a second of system
+    time per 640x480 analysis).
+    """
+    from palpate.heap import keep_freed_memory
     from palpate.policy.loop.shutdown import hold_late_signals
 
+    keep_freed_memory()
     try:
         code = main()
     except SystemExit as exc:  # --help, --version and usage errors end the parse here: flush below all the same

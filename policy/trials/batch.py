@@ -23,7 +23,7 @@ at the same path).  Results are written by this process in either case, so
 the table does not depend on where the trials ran.  A local worker (or
 this process, analysing the trials one after another) keeps the memory an
 analysis frees for the next trial instead of faulting it in again
-(:mod:`palpate.policy.trials.heap`; from its second trial on, most of a
+(:mod:`palpate.heap`; from its second trial on, most of a
 640x480x243 video's 0.6-2.6 s of system time are gone).
 
 Stopping: ``run_batch(..., stop=...)`` asks ``stop()`` between trials.
@@ -60,7 +60,7 @@ from palpate.atomic import atomic_write_text
 from palpate.jsonable import to_plain
 from palpate.threads import set_thread_budget, thread_budget
 from palpate.policy.trials.dataset import LABELS_FILE, Trial, discover_trials
-from palpate.policy.trials.heap import WORKER_HEAP_VARIABLES, kept_heap, user_tuned_malloc
+from palpate.heap import WORKER_HEAP_VARIABLES, kept_heap, user_tuned_malloc
 
 __all__ = [
     "LABEL_COLUMNS",
@@ -285,7 +285,7 @@ def _workers_environment(threads: int) -> Iterator[None]:
     The BLAS thread variables (:data:`BLAS_THREAD_VARIABLES`, each unless the
     user set it) and, unless the user tunes malloc, glibc's malloc settings
     that keep a worker's freed memory for its next trial
-    (:data:`palpate.policy.trials.heap.WORKER_HEAP_VARIABLES`).
+    (:data:`palpate.heap.WORKER_HEAP_VARIABLES`).
     """
     wanted = {name: str(threads) for name in BLAS_THREAD_VARIABLES}
     if not user_tuned_malloc():

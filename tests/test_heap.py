@@ -1,15 +1,21 @@
-"""``batch`` keeps a process's freed memory for its next trial (glibc), and leaves a user's malloc settings alone."""
+"""Freed memory stays in the process (glibc): ``batch`` for its next trial, the ``palpate`` command for its
+next stage or window; a user's malloc settings are left alone."""
 
 from __future__ import annotations
 
 import os
 import platform
 import resource
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
+from palpate import heap
+from palpate.heap import USER_MALLOC_VARIABLES, WORKER_HEAP_VARIABLES, kept_heap
+from palpate.policy.cli import main as cli_main
 from palpate.policy.trials import batch
-from palpate.policy.trials.heap import USER_MALLOC_VARIABLES, WORKER_HEAP_VARIABLES, kept_heap
 
 #: a block well above glibc's mmap threshold (32 MB at most), like one of an analysis's arrays
 BLOCK_BYTES = 40 * 2**20
@@ -58,3 +64,37 @@ def test_workers_inherit_the_heap_variables_while_the_pool_lives(monkeypatch):
     with batch._workers_environment(1):
         assert all(os.environ[name] == value for name, value in WORKER_HEAP_VARIABLES.items())
     assert not any(name in os.environ for name in WORKER_HEAP_VARIABLES)
+
+
+def test_freed_memory_stays_in_a_process_for_the_rest_of_it(monkeypatch):
+    _without_user_malloc_variables(monkeypatch)
+    script = (
+        "import platform, resource, sys\n"
+        "import numpy as np\n"
+        "from palpate.heap import keep_freed_memory\n"
+        f"n = {BLOCK_BYTES}\n"
+        "def faults():\n"
+        "    np.ones(n, np.uint8)\n"
+        "    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "    block = np.empty(n, np.uint8); block.fill(1); del block\n"
+        "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before\n"
+        "default = faults()\n"
+        "kept = keep_freed_memory()\n"
+        "print(kept, default, faults(), faults(), platform.libc_ver()[0])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.split()
+    kept, default, after, later, libc = out[0] == "True", int(out[1]), int(out[2]), int(out[3]), out[4]
+    assert default >= FEWEST_FRESH_FAULTS
+    if not kept:
+        assert libc != "glibc"
+        return
+    assert after <= 2 and later <= 2
+
+
+def test_the_palpate_command_keeps_freed_memory(monkeypatch):
+    calls = []
+    monkeypatch.setattr(heap, "keep_freed_memory", lambda: calls.append(True) or True)
+    monkeypatch.setattr(sys, "argv", ["palpate", "--version"])
+    with pytest.raises(SystemExit) as ended:
+        cli_main.console()
+    assert ended.value.code == 0 and calls == [True]

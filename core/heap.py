@@ -1,4 +1,4 @@
-"""Keep freed memory in a process that analyses one video after another (``palpate batch``).
+"""Keep freed memory in a process that analyses one video after another (``palpate batch``, the loop's windows).
 
 An analysis of a 640x480x243 video allocates and frees about 1.6 GB of
 large arrays.  glibc's malloc gives large blocks (above its mmap threshold)
@@ -9,9 +9,12 @@ one-thread analysis's CPU, more on two threads), against 0.1 s from the
 second video on when freed memory stays in the process.  The peak memory is
 the same (a process reaches it on its first video anyway).
 
-Two ways, one setting: :data:`WORKER_HEAP_VARIABLES` for a worker process
-started by this one (glibc reads them when the worker starts), and
-:func:`kept_heap` for this process (``mallopt``) while a batch runs in it.
+Three ways, one setting: :data:`WORKER_HEAP_VARIABLES` for a worker process
+started by this one (glibc reads them when the worker starts),
+:func:`kept_heap` for this process (``mallopt``) while a batch runs in it,
+and :func:`keep_freed_memory` for the rest of this process (the ``palpate``
+command: the loop analyses window after window, ``analyze`` frees and
+allocates the same large arrays stage after stage).
 Other C libraries ignore the variables, and :func:`kept_heap` does nothing
 there; both leave alone a process whose user set glibc's malloc variables.
 """
@@ -25,7 +28,7 @@ import os
 import platform
 from collections.abc import Iterator
 
-__all__ = ["WORKER_HEAP_VARIABLES", "kept_heap", "user_tuned_malloc"]
+__all__ = ["WORKER_HEAP_VARIABLES", "keep_freed_memory", "kept_heap", "user_tuned_malloc"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,30 @@ def _glibc() -> ctypes.CDLL | None:
         return None
 
 
+def _tunable_glibc() -> ctypes.CDLL | None:
+    """glibc, unless this is another C library or the user tunes malloc."""
+    return None if user_tuned_malloc() else _glibc()
+
+
+def _keep(libc: ctypes.CDLL) -> None:
+    libc.mallopt(_M_MMAP_MAX, 0)
+    libc.mallopt(_M_TRIM_THRESHOLD, _KEPT_TRIM_THRESHOLD)
+
+
+def keep_freed_memory() -> bool:
+    """From now on, memory freed by this process stays in it (glibc only; for the rest of the process).
+
+    Returns
+    -------
+    bool
+        Whether malloc was changed (False: not glibc, or the user tunes malloc).
+    """
+    libc = _tunable_glibc()
+    if libc is not None:
+        _keep(libc)
+    return libc is not None
+
+
 @contextlib.contextmanager
 def kept_heap() -> Iterator[bool]:
     """Within the block, memory freed by this process stays in it (glibc only); after it, glibc's defaults.
@@ -68,12 +95,11 @@ def kept_heap() -> Iterator[bool]:
     bool
         Whether malloc was changed (False: not glibc, or the user tunes malloc).
     """
-    libc = None if user_tuned_malloc() else _glibc()
+    libc = _tunable_glibc()
     if libc is None:
         yield False
         return
-    libc.mallopt(_M_MMAP_MAX, 0)
-    libc.mallopt(_M_TRIM_THRESHOLD, _KEPT_TRIM_THRESHOLD)
+    _keep(libc)
     try:
         yield True
     finally:

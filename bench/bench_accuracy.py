@@ -27,6 +27,7 @@ cell with deflection >= 0.4 px and texture std >= 4; p within 5 px; a within
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -34,6 +35,7 @@ import multiprocessing
 import sys
 import time
 from dataclasses import replace
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -240,6 +242,21 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)  # one process per core; OpenCV's own threads would fight the pool
 
 
+@contextlib.contextmanager
+def results_of(run: Callable[[Any], Any], jobs: list[Any], workers: int) -> Iterator[Iterator[Any]]:
+    """``run`` of each job, in order: in this process (one worker) or in a pool of ``workers`` spawned processes."""
+    if workers == 1:
+        _worker_init()
+        yield map(run, jobs)
+        return
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker_init)
+    try:
+        yield pool.imap(run, jobs)
+    finally:
+        pool.close()
+        pool.join()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", choices=sorted(SETS), default="tune")
@@ -269,13 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     jobs = [(c, size, args.estimator) for c in cells]
     rows: list[dict[str, Any]] = []
-    if args.workers == 1:
-        _worker_init()
-        results = map(run_cell, jobs)
-    else:
-        pool = multiprocessing.get_context("spawn").Pool(args.workers, initializer=_worker_init)
-        results = pool.imap(run_cell, jobs)
-    try:
+    with results_of(run_cell, jobs, args.workers) as results:
         for k, row in enumerate(results, 1):
             rows.append(row)
             verdict = row.get("error") or (
@@ -285,10 +296,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[{k}/{len(jobs)}] cell {row['cell']}: {row['deflection_px']:g} px std {row['texture_std']:g} "
                   f"noise {row['noise']:g} tilt {row['tilt_deg']:g} bulge {row['bulge']:g} {row['field']} "
                   f"{row['texture']}/{row['background']}: {verdict}", flush=True)
-    finally:
-        if args.workers > 1:
-            pool.close()
-            pool.join()
     elapsed = time.perf_counter() - start
     summary = summarize(rows)
     summary["wall_s"] = elapsed

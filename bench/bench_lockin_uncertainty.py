@@ -27,14 +27,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -43,7 +41,7 @@ from palpate.mocks.photo_squeeze import make_squeeze_clip
 from palpate.perception import DEFAULT_ANALYSIS, analyze_video
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_accuracy import _axis_error_deg, _iou, matrix  # noqa: E402  (the tune set's cells, one definition)
+from bench_accuracy import _axis_error_deg, _iou, matrix, results_of  # noqa: E402  (the tune set's cells, one definition)
 
 #: default cells: two tune-set cells of each deflection 0.4 .. 6 px with texture std >= 6 and read noise >= 1
 #: (drawn with a fixed seed), over every field; noise 0 (only quantization) and the faint cells: see --cells
@@ -124,10 +122,6 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _worker_init() -> None:
-    cv2.setNumThreads(1)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", default=",".join(map(str, DEFAULT_CELLS)), help="tune-set cell numbers")
@@ -142,23 +136,15 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(c, size, args.seeds) for c in cells]
     print(f"{len(cells)} tune cells x {args.seeds} noise seeds, {size[0]}x{size[1]} px", flush=True)
     rows: list[dict[str, Any]] = []
-    if args.workers == 1:
-        _worker_init()
-        results = map(run_cell, jobs)
-    else:
-        pool = multiprocessing.get_context("spawn").Pool(args.workers, initializer=_worker_init)
-        results = pool.imap(run_cell, jobs)
-    for cell, group in zip(cells, results):
-        rows += group
-        nus = [r["nu"] for r in group if r["nu"] is not None]
-        stds = [r["nu_std"] for r in group if r["nu_std"] is not None]
-        print(f"cell {cell['cell']}: {cell['deflection_px']:g} px std {cell['texture_std']:g} noise {cell['noise']:g} "
-              f"{cell['field']} {cell['texture']}: truth {group[0]['nu_truth']:.4f}, nu mean "
-              f"{np.mean(nus) if nus else math.nan:.4f} sd {np.std(nus, ddof=1) if len(nus) > 1 else math.nan:.4f}, "
-              f"nu_std rms {math.sqrt(np.mean(np.square(stds))) if stds else math.nan:.4f}", flush=True)
-    if args.workers > 1:
-        pool.close()
-        pool.join()
+    with results_of(run_cell, jobs, args.workers) as results:
+        for cell, group in zip(cells, results):
+            rows += group
+            nus = [r["nu"] for r in group if r["nu"] is not None]
+            stds = [r["nu_std"] for r in group if r["nu_std"] is not None]
+            print(f"cell {cell['cell']}: {cell['deflection_px']:g} px std {cell['texture_std']:g} "
+                  f"noise {cell['noise']:g} {cell['field']} {cell['texture']}: truth {group[0]['nu_truth']:.4f}, nu mean "
+                  f"{np.mean(nus) if nus else math.nan:.4f} sd {np.std(nus, ddof=1) if len(nus) > 1 else math.nan:.4f}, "
+                  f"nu_std rms {math.sqrt(np.mean(np.square(stds))) if stds else math.nan:.4f}", flush=True)
     summary = summarize(rows)
     print()
     print("| quantity | RMS z | share |z| <= 1 | share |z| <= 2 | scatter over seeds / std (median of cells) | "

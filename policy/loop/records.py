@@ -23,7 +23,8 @@ The first record is ``start`` (resolved config, package versions, git
 commit, seed, device model and firmware, limits), then ``event`` records in
 the order they happened (the probe writes ``approach`` (the contact
 search's file and how it ended), ``contact``, ``reference`` (the
-still window), ``reference_analysis``, ``ramp`` (one per gain tried),
+still window), ``reference_analysis`` (one per gain at which a ramp
+decision read the still window's E), ``ramp`` (one per gain tried),
 ``window`` (its file, stimulus, statistics and ramp decisions),
 ``geometry``, ``statistics_restarted``, with the spectroscopy phase
 ``spectroscopy_step`` (one per period: its file, amplitude, point) and

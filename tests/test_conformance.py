@@ -61,8 +61,10 @@ def dynamixel_fixture() -> DriverFixture:
     servo = EmulatedServo(1, 1020, values={"Present Position": 2800})  # 58.75 mm
     mechanics = JawMechanics(ticks_closed=2048, ticks_open=3072, closed_mm=0.0, open_mm=80.0)
     emulator = DynamixelEmulator([servo], mechanics=mechanics).start()
+    # retries: a late status packet on a loaded host (the emulator is a thread of this process; the SDK waits
+    # ~34 ms) is retried, as the shipped default (2) does; 1 failed the reboot test once, under a load of 10
     config = DynamixelConfig(port=emulator.port, opening_window_mm=(5.0, 75.0), current_limit_ma=800.0,
-                             ticks_closed=2048, ticks_open=3072, closed_mm=0.0, open_mm=80.0, retries=1)
+                             ticks_closed=2048, ticks_open=3072, closed_mm=0.0, open_mm=80.0, retries=3)
     clock = MonotonicClock()
     return DriverFixture(DynamixelGripper(config, clock), clock,
                          inject_fault=lambda: servo.raise_hardware_error(OVERLOAD), teardown=emulator.stop)

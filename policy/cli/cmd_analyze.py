@@ -36,6 +36,7 @@ import json
 import math
 import logging
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -300,6 +301,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a video with fewer frames than its container lists is an error (default: a warning)")
 
 
+class _ClipReading:
+    """:func:`load_clip` of ``args.video`` in a thread, started at once (OpenCV's decoding releases the GIL).
+
+    The analysis modules take about half a second to import, which the
+    decode overlaps.  :meth:`clip` waits for it and raises what it raised.
+    A daemon thread: an error or a Ctrl+C in the meantime ends the command
+    without waiting for the rest of the decode.
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self._args = args
+        self._clip: LoadedClip | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._read, name="palpate-read-clip", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        args = self._args
+        start = time.perf_counter()
+        try:
+            self._clip = load_clip(args.video, fps=args.fps, max_frames=args.max_frames, strict=args.strict)
+        except BaseException as exc:  # handed to the main thread by clip()
+            self._error = exc
+            return
+        video = self._clip.video
+        log.info("read %s: %d frames of %dx%d px in %.2f s", self._clip.source, video.shape[0], video.shape[2],
+                 video.shape[1], time.perf_counter() - start)
+
+    def clip(self) -> LoadedClip:
+        """The loaded clip (after the decode has finished)."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._clip is not None
+        return self._clip
+
+
 def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_out_folder(args.out)
@@ -307,15 +345,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--max-frames must be >= 1, got {args.max_frames}")
     if args.stimulus_phase is not None and not math.isfinite(args.stimulus_phase):
         raise UserError(f"--stimulus-phase must be a finite number of rad, got {args.stimulus_phase}")
+    reading = _ClipReading(args) if args.topic is None else None  # the frames decode while the analysis imports
     settings = _settings(args)
-    if args.topic is None:
-        start = time.perf_counter()
-        clip = load_clip(args.video, fps=args.fps, max_frames=args.max_frames, strict=args.strict)
-        log.info("read %s: %d frames of %dx%d px in %.2f s", clip.source, clip.video.shape[0], clip.video.shape[2],
-                 clip.video.shape[1], time.perf_counter() - start)
-    else:
-        clip = _import_bag(args)
     from palpate.perception.pipeline import analyze_video
+
+    clip = reading.clip() if reading is not None else _import_bag(args)
 
     video, fps = clip.video, clip.fps
     if args.roi is not None:

@@ -9,6 +9,13 @@ would start them:
 * decode alone: ``read_video`` of the clip (its own time, and the child's
   wall time with its imports), and the analysis modules' import alone
   (``import palpate.perception.pipeline``);
+* where the decode goes, in one child, interleaved, wall time and CPU
+  time of the process (all its threads): FFmpeg's decode alone (``grab``,
+  no frame handed over), the BGR path (OpenCV's conversion to BGR, then
+  ``to_grey_float`` per frame: how every stream was read before the grey
+  path), ``read_video`` with one capture (the grey path before the two
+  halves) and ``read_video`` as shipped (a long grey clip in two halves at
+  once);
 * the whole ``palpate -v analyze CLIP --period-frames T`` with the default
   settings, ``--flow dis`` and ``--estimator lockin``: wall time, its ratio
   to the clip's duration, the analysis stages the command logs, and the
@@ -53,6 +60,41 @@ DECODE_SCRIPT = ("import sys, time\n"
                  "start = time.perf_counter()\n"
                  "video, fps = read_video(sys.argv[1])\n"
                  "print(time.perf_counter() - start, video.shape, video.dtype)\n")
+#: one child timing, interleaved, FFmpeg's decode alone, the BGR -> grey path and read_video (process CPU s)
+SPLIT_SCRIPT = ("import resource, sys, time, cv2, numpy as np\n"
+                "import palpate.sensing.video_file as video_file\n"
+                "from palpate.sensing.video_file import read_video, to_grey_float\n"
+                "def cpu():\n"
+                "    r = resource.getrusage(resource.RUSAGE_SELF)\n"
+                "    return r.ru_utime + r.ru_stime\n"
+                "def one_capture(path):\n"
+                "    saved, video_file.MIN_SPLIT_FRAMES = video_file.MIN_SPLIT_FRAMES, 1 << 40\n"
+                "    try:\n"
+                "        return read_video(path)\n"
+                "    finally:\n"
+                "        video_file.MIN_SPLIT_FRAMES = saved\n"
+                "def grab(path):\n"
+                "    capture = cv2.VideoCapture(path)\n"
+                "    while capture.grab():\n"
+                "        pass\n"
+                "def bgr(path):\n"
+                "    capture = cv2.VideoCapture(path)\n"
+                "    frames = []\n"
+                "    while True:\n"
+                "        ok, image = capture.read()\n"
+                "        if not ok:\n"
+                "            return np.stack(frames)\n"
+                "        frames.append(to_grey_float(image)[0])\n"
+                "ways = {'ffmpeg': grab, 'bgr': bgr, 'one': one_capture, 'halves': read_video}\n"
+                "times = {k: ([], []) for k in ways}\n"
+                "for _ in range(int(sys.argv[2])):\n"
+                "    for name, way in ways.items():\n"
+                "        start, wall = cpu(), time.perf_counter()\n"
+                "        way(sys.argv[1])\n"
+                "        times[name][0].append(time.perf_counter() - wall)\n"
+                "        times[name][1].append(cpu() - start)\n"
+                "mid = lambda v: sorted(v)[len(v) // 2]\n"
+                "print(' '.join(f'{k}={mid(w)},{mid(c)}' for k, (w, c) in times.items()))\n")
 
 
 @dataclass(frozen=True)
@@ -134,6 +176,15 @@ def main() -> None:
               f"({1000 * decode_s / args.frames:.1f} ms/frame, {decode_s / duration:.2f}x the clip's duration); "
               f"child with its imports {statistics.median(d.wall_s for d in decodes):.2f} s, "
               f"peak {max(d.peak_mb for d in decodes):.0f} MB")
+        split = dict(item.split("=") for item in _checked(run_child(
+            [sys.executable, "-c", SPLIT_SCRIPT, str(clip), str(args.repeats)], workdir), "decode split").out.split())
+        ways = {"FFmpeg's decode alone (grab)": "ffmpeg", "BGR -> grey path": "bgr",
+                "read_video, one capture": "one", "read_video (two halves at once)": "halves"}
+        print(f"\n{'where the decode goes (median of ' + str(args.repeats) + ', interleaved)':<50}{'wall s':>8}"
+              f"{'CPU s':>8}  (CPU: the process, all its threads)")
+        for label, key in ways.items():
+            wall_s, cpu_s = (float(v) for v in split[key].split(","))
+            print(f"{label:<50}{wall_s:>8.2f}{cpu_s:>8.2f}")
         imports_s = _median_wall([sys.executable, "-c", "import palpate.perception.pipeline"], workdir, args.repeats)
         print(f"import of the analysis alone (python -c 'import palpate.perception.pipeline', median of "
               f"{args.repeats}): {imports_s:.2f} s; one after the other, imports and decode would take "

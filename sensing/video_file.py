@@ -13,13 +13,23 @@ logged warning with both counts, or an error with ``strict``.
 An 8-bit grey stream (the FFV1 files :mod:`palpate.sensing.video_writer`
 writes) is decoded as grey: OpenCV hands over its plane without expanding
 it to three BGR channels, and :func:`read_video` casts each frame once into
-one preallocated ``(n, rows, cols)`` float32 array.
+one preallocated ``(n, rows, cols)`` float32 array.  FFmpeg decodes the
+FFV1 files OpenCV writes on one core whatever its thread count (measured:
+the same CPU/wall ratio with 1, 2 or 4 threads; a frame follows from the
+one before until the next key frame), so a long one is decoded in two
+halves at once: a second capture seeks to the middle and fills the second
+half while the first is read.  The halves are joined only when the first
+half's own decode of the middle frame equals the second half's first frame,
+pixel for pixel and in its timestamp; otherwise the first half reads on,
+as if there had been no second one.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import os
+import threading
 from pathlib import Path
 
 import cv2
@@ -41,6 +51,13 @@ GREY8_PIXEL_FORMAT = "Y800"
 #: most bytes preallocated for frames from the container's count before they are decoded (the count is an
 #: estimate; beyond this the array grows as frames come, so an absurd count cannot reserve absurd memory)
 MAX_PREALLOCATED_BYTES = 2 << 30
+#: fewest frames decoded in two halves at once: OpenCV's seek decodes 16 to 28 frames before the one asked for
+#: (16 back, then from the key frame before that; OpenCV's FFV1 writer puts one every 12 frames), so a short clip
+#: would spend more on that than the second core saves
+MIN_SPLIT_FRAMES = 96
+#: frames the second half decodes beyond its own because of the seek (the mean of 16..28): the first half takes
+#: this many more frames so that both end together
+SEEK_LEAD_FRAMES = 22
 _Y4M_MAGIC = b"YUV4MPEG2 "
 
 
@@ -281,7 +298,11 @@ def read_video(
     if not 0 < scale <= 1:
         raise VideoFileError(f"{path}: scale must be in (0, 1], got {scale}")
     with VideoFileSource(path, fps=fps) as source:
-        video = _decode_all(source, max_frames, scale)
+        limit = _split_limit(source, max_frames, scale)
+        if limit is None:
+            video = _decode_all(source, max_frames, scale)
+        else:
+            video = _decode_in_halves(source, limit, max_frames)
         rate = source.fps
         listed = source.frame_count
     if video is None:
@@ -296,15 +317,15 @@ def read_video(
     return video, rate
 
 
-def _decode_all(source: VideoFileSource, max_frames: int | None, scale: float) -> np.ndarray | None:
+def _decode_all(source: VideoFileSource, max_frames: int | None, scale: float,
+                video: np.ndarray | None = None, count: int = 0) -> np.ndarray | None:
     """Every frame of an open ``source`` (at most ``max_frames``) in one float32 array; None when it has none.
 
     The array is allocated once for the frames the container lists (each
     frame is cast into it, the one conversion) and doubled when the file
-    holds more.
+    holds more.  ``video`` and ``count`` continue a decode: its first
+    ``count`` frames are kept and ``source`` is at frame ``count``.
     """
-    video: np.ndarray | None = None
-    count = 0
     while max_frames is None or count < max_frames:
         try:
             image = source.read_grey()
@@ -337,3 +358,115 @@ def _initial_capacity(listed: int | None, max_frames: int | None, shape: tuple[i
         wanted = min(wanted, max_frames) if listed is not None else max_frames
     budget = max(1, MAX_PREALLOCATED_BYTES // (4 * int(np.prod(shape))))
     return max(1, min(wanted, budget))
+
+
+def _split_limit(source: VideoFileSource, max_frames: int | None, scale: float) -> int | None:
+    """Frames to decode in two halves at once (the listed ones, at most ``max_frames``); None: decode in one go."""
+    listed = source.frame_count
+    if not source.grey_stream or scale != 1.0 or listed is None or (os.cpu_count() or 1) < 2:
+        return None
+    limit = listed if max_frames is None else min(listed, max_frames)
+    capture = source._capture
+    frame_bytes = 4 * int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)) * int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    if limit < MIN_SPLIT_FRAMES or limit * frame_bytes > MAX_PREALLOCATED_BYTES:
+        return None
+    return limit
+
+
+class _SecondHalf(threading.Thread):
+    """Decodes frames ``start``.. of a grey stream with its own capture into ``video[start:limit]`` (a thread).
+
+    Past ``limit`` (the container's count was low) it keeps the frames in
+    ``extra`` when ``to_end``.  ``first_ms`` is its first frame's timestamp
+    (ms); ``count`` the frames it put in ``video``; ``failed`` says why it
+    gave up (then nothing it decoded is used).
+    """
+
+    def __init__(self, path: Path, start: int, video: np.ndarray, limit: int, to_end: bool) -> None:
+        super().__init__(name="palpate-decode-second-half", daemon=True)
+        self.path, self.start_frame, self.video, self.limit, self.to_end = path, start, video, limit, to_end
+        self.first_ms = math.nan
+        self.count = 0
+        self.extra: list[np.ndarray] = []
+        self.failed: str | None = None
+
+    def run(self) -> None:
+        capture = cv2.VideoCapture(str(self.path))
+        try:
+            if not capture.isOpened() or not _decodes_grey8(capture):
+                self.failed = "a second capture is not a grey stream"
+                return
+            if not capture.set(cv2.CAP_PROP_POS_FRAMES, self.start_frame):
+                self.failed = "cannot seek"
+                return
+            buffer = None
+            while self.to_end or self.start_frame + self.count < self.limit:
+                ok, buffer = capture.read(buffer)
+                if not ok or buffer is None:
+                    break
+                if buffer.dtype != np.uint8 or buffer.shape != self.video.shape[1:]:
+                    self.failed = f"frame of shape {buffer.shape} {buffer.dtype}"
+                    return
+                if self.count == 0 and not self.extra:
+                    self.first_ms = float(capture.get(cv2.CAP_PROP_POS_MSEC))
+                index = self.start_frame + self.count
+                if index < self.limit:
+                    self.video[index] = buffer
+                    self.count += 1
+                else:
+                    self.extra.append(buffer.astype(np.float32))
+        except cv2.error as exc:
+            self.failed = f"OpenCV: {exc}"
+        finally:
+            capture.release()
+
+
+def _decode_in_halves(source: VideoFileSource, limit: int, max_frames: int | None) -> np.ndarray | None:
+    """The frames of an open grey ``source`` (``limit`` of them listed, ``max_frames`` at most), two halves at once.
+
+    Returns
+    -------
+    ndarray, shape (n, rows, cols), float32, or None when the file has no frames
+        Exactly the frames :func:`_decode_all` gives: the halves are joined
+        only when the first half's frame ``split`` equals the second half's
+        first one (pixels and timestamp > 0); else the first half reads on.
+    """
+    try:
+        first = source.read_grey()
+    except EOFError:
+        return None
+    video = np.empty((limit, *first.shape), np.float32)
+    video[0] = first
+    split = min(limit - 1, (limit + SEEK_LEAD_FRAMES) // 2)
+    second = _SecondHalf(source.path, split, video, limit, to_end=max_frames is None or max_frames > limit)
+    second.start()
+    count, boundary, boundary_ms = 1, None, math.nan
+    try:
+        while count <= split:
+            try:
+                image = source.read_grey()
+            except EOFError:
+                break
+            if image.shape != video.shape[1:]:
+                raise VideoFileError(f"{source.path}: frame {count} is {image.shape[1]}x{image.shape[0]} px, "
+                                     f"the first was {video.shape[2]}x{video.shape[1]}")
+            if count < split:
+                video[count] = image
+            else:
+                boundary = image.astype(np.float32)
+                boundary_ms = float(source._capture.get(cv2.CAP_PROP_POS_MSEC))
+            count += 1
+    finally:
+        second.join()
+    if boundary is None:  # the file ended before the middle: the first half holds every frame
+        return video[:count]
+    if (second.failed is None and second.count > 0 and boundary_ms > 0 and second.first_ms == boundary_ms
+            and np.array_equal(video[split], boundary)):
+        joined = video[:split + second.count]
+        if second.extra:  # the container listed too few frames
+            joined = np.concatenate([joined, np.stack(second.extra)])
+        return joined if max_frames is None else joined[:max_frames]
+    log.info("%s: the second half decoded apart does not start on frame %d (%s); reading on in one go",
+             source.path, split, second.failed or "a different frame")
+    video[split] = boundary
+    return _decode_all(source, max_frames, 1.0, video, split + 1)

@@ -131,3 +131,114 @@ def test_frames_beyond_the_preallocated_ones_grow_the_array_and_are_all_kept(tmp
     assert video.shape == (3, 8, 128)
     np.testing.assert_allclose(video[2], cv2.resize(frames[2].astype(np.float32), (128, 8),
                                                     interpolation=cv2.INTER_AREA), atol=1e-4)
+
+
+def _bgr_path_frames(path) -> np.ndarray:
+    """The frames as read before the grey fast path: OpenCV's BGR conversion, then :func:`to_grey_float`."""
+    capture = cv2.VideoCapture(str(path))
+    assert capture.set(cv2.CAP_PROP_CONVERT_RGB, 1)
+    frames = []
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        frames.append(to_grey_float(image)[0])
+    capture.release()
+    return np.stack(frames)
+
+
+def _lossy_clip(path, fourcc, rng, n=6, rows=48, cols=64):
+    """A colour clip through a lossy OpenCV encoder (the decoded frames differ from the written ones)."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 25.0, (cols, rows), True)
+    assert writer.isOpened(), f"this OpenCV cannot write {fourcc}"
+    for _ in range(n):
+        writer.write(rng.integers(0, 256, (rows, cols, 3), dtype=np.uint8))
+    writer.release()
+    return path
+
+
+@pytest.mark.parametrize("kind", ["grey FFV1 mkv", "grey FFV1 avi", "colour FFV1", "MJPEG avi", "MPEG-4 mp4"])
+def test_read_video_gives_exactly_the_frames_of_the_bgr_to_grey_path(tmp_path, rng, kind):
+    from palpate.sensing.video_writer import write_video
+
+    grey = _grey_clip(rng, n=6, rows=16, cols=64)
+    if kind.startswith("grey FFV1"):
+        path = write_video(tmp_path / ("g.mkv" if "mkv" in kind else "g.avi"), grey, 30.0)
+    elif kind == "colour FFV1":
+        path = write_video(tmp_path / "c.mkv", np.stack([grey, 255 - grey, grey // 2], axis=-1), 30.0)
+    else:
+        path = _lossy_clip(tmp_path / ("m.avi" if "MJPEG" in kind else "v.mp4"),
+                           "MJPG" if "MJPEG" in kind else "mp4v", rng)
+    video, _ = read_video(path)
+    expected = _bgr_path_frames(path)
+    assert video.dtype == np.float32 and video.shape == expected.shape
+    np.testing.assert_array_equal(video, expected)
+    with VideoFileSource(path) as source:
+        assert source.grey_stream == kind.startswith("grey")  # only 8-bit grey takes the fast path
+
+
+def test_a_real_h264_clip_is_read_as_the_bgr_to_grey_path_reads_it(shared_data):
+    path = shared_data / "evm" / "guitar1sec.mp4"  # H.264, yuv420p: not grey, so it stays on the BGR path
+    video, _ = read_video(path)
+    np.testing.assert_array_equal(video, _bgr_path_frames(path))
+    with VideoFileSource(path) as source:
+        assert not source.grey_stream
+
+
+def _one_go(path, **kwargs):
+    """``read_video`` with the split into two halves turned off (every frame read by one capture, in order)."""
+    import palpate.sensing.video_file as video_file
+
+    saved = video_file.MIN_SPLIT_FRAMES
+    video_file.MIN_SPLIT_FRAMES = 1 << 40
+    try:
+        return read_video(path, **kwargs)[0]
+    finally:
+        video_file.MIN_SPLIT_FRAMES = saved
+
+
+@pytest.fixture
+def long_grey_clip(tmp_path, rng, monkeypatch):
+    """A 40-frame grey FFV1 clip (key frames every 12) that read_video splits (the minimum lowered to 8)."""
+    import palpate.sensing.video_file as video_file
+    from palpate.sensing.video_writer import write_video
+
+    monkeypatch.setattr(video_file, "MIN_SPLIT_FRAMES", 8)
+    monkeypatch.setattr(video_file, "SEEK_LEAD_FRAMES", 0)  # the middle, frame 20: not a key frame
+    frames = _grey_clip(rng, n=40, rows=16, cols=64)
+    return write_video(tmp_path / "long.mkv", frames, 30.0), frames
+
+
+def test_a_grey_clip_decoded_in_two_halves_at_once_is_frame_for_frame_the_one_read_in_order(long_grey_clip,
+                                                                                            monkeypatch):
+    import palpate.sensing.video_file as video_file
+
+    path, frames = long_grey_clip
+    expected = _one_go(path)
+    np.testing.assert_array_equal(expected, frames.astype(np.float32))
+
+    def no_reading_on(*args, **kwargs):
+        raise AssertionError("the halves were not joined: the first half read on")
+
+    monkeypatch.setattr(video_file, "_decode_all", no_reading_on)
+    np.testing.assert_array_equal(read_video(path)[0], expected)
+    np.testing.assert_array_equal(read_video(path, max_frames=31)[0], expected[:31])  # the second half stops at 31
+    np.testing.assert_array_equal(read_video(path, max_frames=99)[0], expected)
+
+
+def test_a_second_half_that_starts_on_another_frame_is_dropped_and_the_first_reads_on(long_grey_clip, monkeypatch,
+                                                                                     caplog):
+    import palpate.sensing.video_file as video_file
+
+    path, _ = long_grey_clip
+    expected = _one_go(path)
+    init = video_file._SecondHalf.__init__
+
+    def seek_one_frame_early(self, path, start, *args, **kwargs):  # what a container with odd timestamps may do
+        init(self, path, start - 1, *args, **kwargs)
+
+    monkeypatch.setattr(video_file._SecondHalf, "__init__", seek_one_frame_early)
+    with caplog.at_level(logging.INFO, logger="palpate.sensing.video_file"):
+        video, _ = read_video(path)
+    np.testing.assert_array_equal(video, expected)
+    assert any("reading on in one go" in r.message for r in caplog.records)

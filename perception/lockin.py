@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -49,6 +50,7 @@ __all__ = [
     "harmonic_images",
     "noise_frequencies",
     "lockin_displacement",
+    "median_first_axis",
     "solve_displacement",
     "FrameWarp",
     "project_frames",
@@ -89,6 +91,10 @@ WARP_INTERPOLATION = cv2.INTER_LINEAR
 
 #: warped frames are projected in chunks of this many frames (one matrix product each, bounded memory)
 CHUNK_FRAMES = 32
+
+#: the moving pixels' maps are laid out in rows of this many (OpenCV's remap takes maps of fewer than 32767
+#: columns); the last row is padded with pixel (0, 0)
+REMAP_ROW_PX = 4096
 
 
 @dataclass(frozen=True)
@@ -152,6 +158,16 @@ def noise_frequencies(n_frames: int, period_frames: float, count: int = MAX_NOIS
     return allowed / n_frames
 
 
+def median_first_axis(values: np.ndarray) -> np.ndarray:
+    """``np.median(values, axis=0)`` of finite values, by a sort along that axis (a third of its time for the
+    dozen planes of the noise frequencies); shape ``values.shape[1:]``, dtype kept."""
+    ordered = np.sort(values, axis=0)
+    m = ordered.shape[0]
+    if m % 2:
+        return ordered[m // 2]
+    return (ordered[m // 2 - 1] + ordered[m // 2]) / 2
+
+
 def _design(n: int, period_frames: float, n_harmonics: int, noise_freqs: np.ndarray) -> np.ndarray:
     """Zero-mean cos/sin regressors: the K harmonics first, then the noise frequencies; shape (n, 2(K+M))."""
     harmonics = harmonic_design(n, period_frames, n_harmonics)
@@ -163,8 +179,8 @@ def _design(n: int, period_frames: float, n_harmonics: int, noise_freqs: np.ndar
     return np.hstack([harmonics, noise - noise.mean(axis=0)])
 
 
-def project_frames(weights: np.ndarray, frames: np.ndarray,
-                   warp: FrameWarp | None = None) -> tuple[np.ndarray, np.ndarray]:
+def project_frames(weights: np.ndarray, frames: np.ndarray, warp: FrameWarp | None = None,
+                   unwarped: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Every pixel's time series projected on ``weights``, chunk by chunk (bounded memory).
 
     Parameters
@@ -174,6 +190,11 @@ def project_frames(weights: np.ndarray, frames: np.ndarray,
     frames : ndarray, shape (n, rows, cols), float32
     warp : FrameWarp, optional
         Frames are warped back by it before they are projected.
+    unwarped : (mean, projected), optional
+        This function's result for the same ``weights`` and ``frames`` without
+        a warp: only the pixels the warp moves (:attr:`FrameWarp.moving`) are
+        then warped and projected, the others are taken from it (a pixel the
+        warp does not move keeps its value exactly).
 
     Returns
     -------
@@ -182,15 +203,39 @@ def project_frames(weights: np.ndarray, frames: np.ndarray,
     projected : ndarray, shape (J, rows * cols), float32
     """
     n, rows, cols = frames.shape
-    acc = np.zeros((weights.shape[0], rows * cols), np.float32)
-    total = np.zeros(rows * cols, np.float64)
+    weights_and_mean = _with_mean_row(weights)
+    if warp is not None and unwarped is not None:
+        return _project_moving(weights_and_mean, frames, warp, unwarped)
+    acc = np.zeros((weights_and_mean.shape[0], rows * cols), np.float32)
     for start in range(0, n, CHUNK_FRAMES):
         stop = min(start + CHUNK_FRAMES, n)
         chunk = frames[start:stop] if warp is None else warp.frames(frames, start, stop)
-        flat = chunk.reshape(stop - start, -1)
-        acc += weights[:, start:stop] @ flat
-        total += flat.sum(axis=0, dtype=np.float64)
-    return (total / n).astype(np.float32).reshape(rows, cols), acc
+        acc += weights_and_mean[:, start:stop] @ chunk.reshape(stop - start, -1)
+    return acc[-1].reshape(rows, cols), acc[:-1]
+
+
+def _with_mean_row(weights: np.ndarray) -> np.ndarray:
+    """``weights`` (J, n) and a last row of ``1 / n``: the mean is one more row of the same matrix product (no
+    separate pass over the frames), shape (J + 1, n) float32."""
+    n = weights.shape[1]
+    return np.vstack([np.asarray(weights, np.float32), np.full((1, n), 1.0 / n, np.float32)])
+
+
+def _project_moving(weights_and_mean: np.ndarray, frames: np.ndarray, warp: FrameWarp,
+                    unwarped: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_frames` of warped frames, recomputed at the warp's moving pixels only."""
+    n, rows, cols = frames.shape
+    mean0, acc0 = unwarped
+    moving = warp.moving
+    acc_moving = np.zeros((weights_and_mean.shape[0], moving.size), np.float32)
+    for start in range(0, n, CHUNK_FRAMES):
+        stop = min(start + CHUNK_FRAMES, n)
+        acc_moving += weights_and_mean[:, start:stop] @ warp.moving_values(frames, start, stop)  # (J + 1, m)
+    acc = acc0.copy()
+    acc[:, moving] = acc_moving[:-1]
+    mean = mean0.copy().reshape(-1)
+    mean[moving] = acc_moving[-1]
+    return mean.reshape(rows, cols), acc
 
 
 class _Projector:
@@ -202,11 +247,24 @@ class _Projector:
         self.n, self.n_harmonics, self.noise_freqs = n, n_harmonics, noise_freqs
         self.period_frames = float(period_frames)
 
-    def project(self, frames: np.ndarray, warp: FrameWarp | None = None) -> HarmonicImages:
-        n, rows, cols = frames.shape
-        mean, acc = project_frames(self.weights, frames, warp)
+    def project(self, frames: np.ndarray, warp: FrameWarp | None = None,
+                unwarped: tuple[np.ndarray, np.ndarray] | None = None) -> HarmonicImages:
+        """The harmonic images of (warped) frames; ``unwarped``: :meth:`raw` of the same frames without a warp."""
+        return self.images(self.raw(frames, warp, unwarped), frames.shape)
+
+    def raw(self, frames: np.ndarray, warp: FrameWarp | None = None,
+            unwarped: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`project_frames` on the design's weights: the mean, and the projection (2(K+M), rows*cols)."""
+        return project_frames(self.weights, frames, warp, unwarped)
+
+    def images(self, raw: tuple[np.ndarray, np.ndarray], shape: tuple[int, ...]) -> HarmonicImages:
+        """:class:`HarmonicImages` from a :meth:`raw` projection of frames of ``shape`` (n, rows, cols)."""
+        n, rows, cols = shape
+        mean, acc = raw
         k = self.n_harmonics
-        complex_images = (acc[0::2] - 1j * acc[1::2]).astype(np.complex64).reshape(-1, rows, cols)
+        complex_images = np.empty((acc.shape[0] // 2, rows * cols), np.complex64)
+        complex_images.real, complex_images.imag = acc[0::2], -acc[1::2]
+        complex_images = complex_images.reshape(-1, rows, cols)
         return HarmonicImages(
             mean=mean,
             coefficients=complex_images[:k],
@@ -320,10 +378,22 @@ class LockinDisplacement:
         (the median of an exponential variable is ln 2 times its mean);
         NaN when there is no noise frequency.
         """
+        return self._noise_power
+
+    @cached_property
+    def _noise_power(self) -> np.ndarray:
+        # kept with the instance: the mask, the significance weights and the SNR all ask for it (a frozen
+        # dataclass's fields do not change, and ``replace`` makes a new instance without it)
         if self.noise.shape[0] == 0:
             return np.full(self.amplitude.shape[1:3], np.nan, np.float32)
         power = 0.5 * (np.abs(self.noise) ** 2).sum(axis=-1)
-        return np.median(power, axis=0) / math.log(2.0)
+        return median_first_axis(power) / math.log(2.0)
+
+    @cached_property
+    def _noise_component_power(self) -> np.ndarray:
+        """Median over the noise frequencies of ``|D_j|^2 / 2`` per component, (rows, cols, 2) (kept: every
+        :meth:`flow_fit` of the same solve asks for it)."""
+        return median_first_axis(0.5 * np.abs(self.noise) ** 2)
 
     def snr(self, smooth_px: float = 2.0) -> np.ndarray:
         """Phase-locked SNR per pixel: ``sum_k |D_k|^2`` over K times the noise power, both smoothed.
@@ -372,8 +442,7 @@ class LockinDisplacement:
         if self.noise.shape[0]:
             # the displacement noise, as flow at the stimulus harmonics (the frame difference's gain there)
             gain2 = float(np.mean(np.abs(factor) ** 2))
-            per_frequency = 0.5 * np.abs(self.noise) ** 2  # (M, rows, cols, 2)
-            residual = np.median(per_frequency, axis=0) / math.log(2.0) * gain2 * pairs
+            residual = self._noise_component_power / math.log(2.0) * gain2 * pairs
         else:
             residual = np.zeros(d.shape[1:])
         fit.total_energy = fit.harmonic_energy() + residual
@@ -467,7 +536,7 @@ def _modulation(images: HarmonicImages) -> np.ndarray:
     if images.noise.shape[0] == 0:
         return np.full(power.shape, np.inf, np.float32)
     floor = images.n_harmonics * np.maximum(
-        np.median(np.abs(images.noise) ** 2, axis=0) / math.log(2.0),
+        median_first_axis(np.abs(images.noise) ** 2) / math.log(2.0),
         QUANTIZATION_VARIANCE * 4.0 / images.n_frames,  # |C|^2 of white noise is 4 var / n
     )
     return (power / floor).astype(np.float32)
@@ -479,26 +548,46 @@ class FrameWarp:
     ``d_t = Re sum_k D_k exp(2 pi i f_k t)`` with ``amplitude`` D, shape
     ``(K, rows, cols, 2)`` complex px, at ``frequencies_cpf`` f, shape (K,),
     cycles per frame (the harmonics ``k / T`` of a period, or a code's lines).
+    Only the pixels where some ``D_k`` is not 0 (:attr:`moving`, flat indices)
+    are interpolated: the others keep their grey level exactly (a bilinear
+    remap at a whole pixel returns that pixel).
     """
 
     def __init__(self, amplitude: np.ndarray, frequencies_cpf: np.ndarray) -> None:
         k, rows, cols, _ = amplitude.shape
-        self.real = np.ascontiguousarray(amplitude.real.reshape(k, -1), np.float32)  # (K, rows*cols*2)
-        self.imag = np.ascontiguousarray(amplitude.imag.reshape(k, -1), np.float32)
+        self.moving = np.flatnonzero(np.any(amplitude != 0, axis=(0, -1)))
+        m = self.moving.size
+        # the maps of a chunk are one matrix product: [1, cos w t, -sin w t] (chunk, 2K+1) times this basis
+        # (2K+1, 2, m_padded): the pixel grid, then the real and the imaginary parts (x maps, then y maps)
+        padded = max(REMAP_ROW_PX, -(-m // REMAP_ROW_PX) * REMAP_ROW_PX)
+        basis = np.zeros((2 * k + 1, 2, padded), np.float32)
+        ys, xs = np.divmod(self.moving, cols)
+        basis[0, 0, :m], basis[0, 1, :m] = xs, ys
+        picked = amplitude.reshape(k, rows * cols, 2)[:, self.moving, :]  # (K, m, 2)
+        basis[1:k + 1, :, :m] = picked.real.transpose(0, 2, 1)
+        basis[k + 1:, :, :m] = picked.imag.transpose(0, 2, 1)
+        self.basis = basis.reshape(2 * k + 1, 2 * padded)
+        self.padded = padded
         self.w = 2.0 * np.pi * np.asarray(frequencies_cpf, np.float64)
-        gy, gx = np.mgrid[0:rows, 0:cols].astype(np.float32)
-        self.grid = (gx, gy)
         self.shape = (rows, cols)
+
+    def moving_values(self, frames: np.ndarray, start: int, stop: int) -> np.ndarray:
+        """Frames ``start .. stop - 1`` warped back at the :attr:`moving` pixels: shape (stop - start, m), float32."""
+        t = np.arange(start, stop, dtype=np.float64)[:, None]
+        coefficients = np.hstack([np.ones_like(t), np.cos(self.w * t), -np.sin(self.w * t)]).astype(np.float32)
+        # an einsum, not a matrix product: with an inner dimension of 2K+1 OpenBLAS spends 2-4x the CPU time
+        maps = np.einsum("ck,kp->cp", coefficients, self.basis)
+        maps = maps.reshape(stop - start, 2, self.padded // REMAP_ROW_PX, REMAP_ROW_PX)
+        out = np.empty((stop - start, self.padded), np.float32)
+        for i, frame in enumerate(frames[start:stop]):
+            cv2.remap(frame, maps[i, 0], maps[i, 1], WARP_INTERPOLATION,
+                      dst=out[i].reshape(maps.shape[2:]), borderMode=cv2.BORDER_REPLICATE)
+        return out[:, :self.moving.size]
 
     def frames(self, frames: np.ndarray, start: int, stop: int) -> np.ndarray:
         """Frames ``start .. stop - 1`` of ``frames`` (n, rows, cols) warped back, float32."""
-        t = np.arange(start, stop, dtype=np.float64)[:, None]
-        cos, sin = np.cos(self.w * t).astype(np.float32), np.sin(self.w * t).astype(np.float32)
-        disp = (cos @ self.real - sin @ self.imag).reshape(stop - start, *self.shape, 2)
-        out = np.empty((stop - start, *self.shape), np.float32)
-        for i, frame in enumerate(frames[start:stop]):
-            cv2.remap(frame, self.grid[0] + disp[i, ..., 0], self.grid[1] + disp[i, ..., 1], WARP_INTERPOLATION,
-                      dst=out[i], borderMode=cv2.BORDER_REPLICATE)
+        out = np.array(frames[start:stop], np.float32)
+        out.reshape(stop - start, -1)[:, self.moving] = self.moving_values(frames, start, stop)
         return out
 
 
@@ -596,7 +685,9 @@ def lockin_displacement(
     pyramid = [frames]
     for _ in range(_pyramid_levels(frames.shape[1:], levels)):
         pyramid.append(pyramid_down(pyramid[-1]))
-    direct = solve_displacement(projector.project(frames), sigma_px=sigma_px, presmooth_px=presmooth_px)
+    full_raw = projector.raw(frames)  # the unwarped projection (the warped ones recompute moving pixels only)
+    direct = solve_displacement(projector.images(full_raw, frames.shape), sigma_px=sigma_px,
+                                presmooth_px=presmooth_px)
     if len(pyramid) == 1 and iterations == 1:
         return direct
     followed: np.ndarray | None = None  # the (significant part of the) estimate the frames are warped by
@@ -604,10 +695,16 @@ def lockin_displacement(
     for level_frames in reversed(pyramid):
         if followed is not None:
             followed = upsample_displacement(followed, level_frames.shape[1:])
+        unwarped = full_raw if level_frames is frames else None
         for _ in range(iterations):
-            warp = None if followed is None else FrameWarp(followed, np.arange(1, followed.shape[0] + 1) / period_frames)
-            result = solve_displacement(projector.project(level_frames, warp), sigma_px=sigma_px,
-                                        presmooth_px=presmooth_px)
+            if unwarped is None:
+                unwarped = projector.raw(level_frames)
+            if followed is None:
+                images = projector.images(unwarped, level_frames.shape)
+            else:
+                warp = FrameWarp(followed, np.arange(1, followed.shape[0] + 1) / period_frames)
+                images = projector.project(level_frames, warp, unwarped)
+            result = solve_displacement(images, sigma_px=sigma_px, presmooth_px=presmooth_px)
             if followed is not None:
                 result = replace(result, amplitude=followed + result.amplitude, prior=followed)
             followed = result.amplitude * _significance(result)[None, :, :, None]

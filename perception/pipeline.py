@@ -943,7 +943,7 @@ def _weighted_energy(fit: HarmonicFit, mask: np.ndarray, precision: np.ndarray) 
     part of the object its noise is large and its motion unknown, so an
     unweighted mean would let the flat parts set both E and the noise floor.
     """
-    w = np.asarray(precision, np.float64)[mask]
+    w = np.asarray(precision)[mask].astype(np.float64)  # the object's pixels first, then the conversion
     if not w.sum() > 0:
         return periodic_energy(fit, mask)
     harmonic = fit.harmonic_energy()[mask].sum(axis=-1)

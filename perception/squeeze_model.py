@@ -30,7 +30,7 @@ import numpy as np
 
 from palpate.perception.errors import InputError
 
-__all__ = ["DisplacementModel", "fit_displacement_model", "DEFAULT_DEGREE"]
+__all__ = ["DisplacementModel", "fit_displacement_model", "combine_monomials", "DEFAULT_DEGREE"]
 
 #: degree 3: affine (the squeeze and its bulge) + quadratic (a barrel) + cubic (a soft core's S-shaped
 #: profile); degree 4 and up starts fitting the noise of small objects (fewer than ~1000 pixels)
@@ -55,6 +55,43 @@ PRECISION_CAP_PERCENTILE = 50.0
 
 def _exponents(degree: int) -> list[tuple[int, int]]:
     return [(i - j, j) for i in range(degree + 1) for j in range(i + 1)]
+
+
+def combine_monomials(phi: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
+    """``sum_j phi[m, j] coefficients[k, j, c]``: a model's displacements at points, shape (K, m, 2) complex128.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (m, J), float
+        Monomials at m points (:meth:`DisplacementModel.basis`).
+    coefficients : ndarray, shape (K, J, 2), complex
+        Per harmonic (or noise draw), per monomial, (x, y) components, px.
+    """
+    k, terms, _ = coefficients.shape
+    stacked = np.asarray(coefficients, np.complex128).transpose(0, 2, 1).reshape(2 * k, terms)  # (K * 2, J)
+    values = np.empty((2 * k, phi.shape[0]), np.complex128)
+    # two real matrix products, not a complex einsum; as (K * 2, J) @ (J, m): OpenBLAS takes several times
+    # longer for the same product laid out as (m, J) @ (J, K * 2)
+    values.real = np.ascontiguousarray(stacked.real) @ phi.T
+    values.imag = np.ascontiguousarray(stacked.imag) @ phi.T
+    return values.reshape(k, 2, -1).transpose(0, 2, 1)
+
+
+def _times_matrix(matrices: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Per point ``matrices[m] @ vectors[k, m]``: (m, 2, 2) real times (K, m, 2) complex, shape (K, m, 2)."""
+    out = np.empty(vectors.shape, np.result_type(matrices, vectors))
+    for a in range(2):
+        out[..., a] = matrices[:, a, 0] * vectors[..., 0] + matrices[:, a, 1] * vectors[..., 1]
+    return out
+
+
+def _weighted_products(left: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """``sum_m left[k, m, a] phi[m, j]`` for complex ``left`` (K, m, 2): shape (K, 2 J), ordered (a, j)."""
+    rows = left.transpose(0, 2, 1).reshape(-1, left.shape[1])  # (K * 2, m)
+    out = np.empty((rows.shape[0], phi.shape[1]), np.complex128)
+    out.real = np.ascontiguousarray(rows.real) @ phi
+    out.imag = np.ascontiguousarray(rows.imag) @ phi
+    return out.reshape(left.shape[0], 2 * phi.shape[1])
 
 
 @dataclass(frozen=True)
@@ -90,7 +127,11 @@ class DisplacementModel:
         """Monomials at points: shape (m, J)."""
         u = (np.asarray(x, np.float64) - self.origin[0]) / self.scale
         v = (np.asarray(y, np.float64) - self.origin[1]) / self.scale
-        return np.stack([u**e * v**f for e, f in _exponents(self.degree)], axis=-1)
+        powers_u, powers_v = [np.ones_like(u)], [np.ones_like(v)]
+        for _ in range(self.degree):  # powers by products (a float power costs several times more)
+            powers_u.append(powers_u[-1] * u)
+            powers_v.append(powers_v[-1] * v)
+        return np.stack([powers_u[e] * powers_v[f] for e, f in _exponents(self.degree)], axis=-1)
 
     def evaluate(self, shape: tuple[int, int], mask: np.ndarray | None = None) -> np.ndarray:
         """The model on a (rows, cols) grid: shape (K, rows, cols, 2) complex64 (zero outside ``mask``)."""
@@ -99,7 +140,7 @@ class DisplacementModel:
         where = np.ones(shape, bool) if mask is None else mask
         y, x = np.nonzero(where)
         phi = self.basis(x, y)
-        out[:, y, x, :] = np.einsum("mj,kjc->kmc", phi, self.coefficients)
+        out[:, y, x, :] = combine_monomials(phi, self.coefficients)
         return out
 
     def harmonic_snr(self, mask: np.ndarray) -> np.ndarray:
@@ -111,10 +152,10 @@ class DisplacementModel:
         """
         y, x = np.nonzero(mask)
         phi = self.basis(x, y)
-        power = np.mean(np.abs(np.einsum("mj,kjc->kmc", phi, self.coefficients)) ** 2, axis=(1, 2))
+        power = np.mean(np.abs(combine_monomials(phi, self.coefficients)) ** 2, axis=(1, 2))
         if self.noise_coefficients is None or self.noise_coefficients.shape[0] == 0:
             return np.full(power.shape, np.inf)
-        noise = float(np.mean(np.abs(np.einsum("mj,kjc->kmc", phi, self.noise_coefficients)) ** 2))
+        noise = float(np.mean(np.abs(combine_monomials(phi, self.noise_coefficients)) ** 2))
         return power / noise if noise > 0 else np.full(power.shape, np.inf)
 
     def shrunk(self, mask: np.ndarray) -> DisplacementModel:
@@ -224,36 +265,41 @@ def fit_displacement_model(
     scale = float(max(np.ptp(x), np.ptp(y), 1)) / 2.0
     model = DisplacementModel(np.zeros((amplitude.shape[0], terms, 2), np.complex128), origin, scale, degree)
     phi = model.basis(x, y)  # (m, J)
-    s = np.asarray(structure, np.float64)[y, x]  # (m, 2, 2)
+    s = np.asarray(structure)[y, x].astype(np.float64)  # (m, 2, 2): the pixels first, then the conversion
     trace = s[:, 0, 0] + s[:, 1, 1]
     if not float(np.median(trace)) > 0:
         raise InputError("the object has no texture the squeeze could be measured on (flat grey levels)")
     cap = np.minimum(1.0, float(np.percentile(trace, PRECISION_CAP_PERCENTILE)) / np.maximum(trace, 1e-300))
     solved = (s + regularization * np.eye(2)) * cap[:, None, None]  # the solve's own matrix, capped alike
     s = s * cap[:, None, None]
-    d = np.asarray(amplitude, np.complex128)[:, y, x, :]  # (K, m, 2)
-    sd = np.einsum("mab,kmb->kma", solved, d)  # the solve's right-hand side, (S_i + lambda) D_i
+    d = np.asarray(amplitude)[:, y, x, :].astype(np.complex128)  # (K, m, 2)
+    sd = _times_matrix(solved, d)  # the solve's right-hand side, (S_i + lambda) D_i
     if prior is not None and regularization > 0:  # ... less lambda times what the frames were warped by
-        sd -= regularization * cap[None, :, None] * np.asarray(prior, np.complex128)[:, y, x, :]
-    outer = phi[:, :, None] * phi[:, None, :]  # (m, J, J)
+        sd -= regularization * cap[None, :, None] * np.asarray(prior)[:, y, x, :].astype(np.complex128)
     w = np.ones(x.size)
     coef = np.zeros((amplitude.shape[0], terms, 2), np.complex128)
+    normal = np.zeros((2 * terms, 2 * terms))
     for iteration in range(robust_iterations + 1):
         # theta ordered (component a, monomial j); normal[a j, b l] = sum_i w_i S_i[a, b] phi_ij phi_il
-        normal = np.einsum("m,mab,mjl->ajbl", w, s, outer).reshape(2 * terms, 2 * terms)
-        rhs = np.einsum("m,kma,mj->kaj", w, sd, phi).reshape(amplitude.shape[0], 2 * terms)
+        ws = w[:, None, None] * s
+        for a in range(2):
+            for b in range(2):
+                normal[a * terms:(a + 1) * terms, b * terms:(b + 1) * terms] = phi.T @ (ws[:, a, b, None] * phi)
+        rhs = _weighted_products(w[None, :, None] * sd, phi)  # (K, 2J)
         normal += np.eye(2 * terms) * 1e-9 * np.trace(normal) / (2 * terms)
         theta = np.linalg.solve(normal, rhs.T).T  # (K, 2J)
         coef = theta.reshape(amplitude.shape[0], 2, terms).transpose(0, 2, 1)
         if iteration == robust_iterations:
             break
-        r = d - np.einsum("mj,kjc->kmc", phi, coef)
-        mahal = np.real(np.einsum("kma,mab,kmb->m", r.conj(), s, r))
+        r = d - combine_monomials(phi, coef)
+        power = np.abs(r) ** 2  # r^H S r with S real: S00 |r0|^2 + S11 |r1|^2 + (S01 + S10) Re(conj(r0) r1)
+        cross = (r[..., 0].conj() * r[..., 1]).real
+        mahal = (s[:, 0, 0] * power[..., 0] + s[:, 1, 1] * power[..., 1] + (s[:, 0, 1] + s[:, 1, 0]) * cross).sum(0)
         scale_r = ROBUST_SCALE_PER_MEDIAN * float(np.median(mahal)) + 1e-30
         w = 1.0 / (1.0 + mahal / scale_r)
     noise_coef = None
     if noise is not None and np.asarray(noise).shape[0]:
-        dn = np.asarray(noise, np.complex128)[:, y, x, :]  # (M, m, 2)
-        rhs_n = np.einsum("m,mab,kmb,mj->kaj", w, solved, dn, phi).reshape(dn.shape[0], 2 * terms)
+        dn = np.asarray(noise)[:, y, x, :].astype(np.complex128)  # (M, m, 2)
+        rhs_n = _weighted_products(w[None, :, None] * _times_matrix(solved, dn), phi)  # (M, 2J)
         noise_coef = np.linalg.solve(normal, rhs_n.T).T.reshape(dn.shape[0], 2, terms).transpose(0, 2, 1)
     return DisplacementModel(coef, origin, scale, degree, noise_coef)

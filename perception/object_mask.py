@@ -18,6 +18,11 @@ From the lock-in displacement (:mod:`palpate.perception.lockin`):
    the largest part's power, or at least :data:`MIN_PART_PX` pixels, joined
    by their convex hull: the centre p of a squeeze hardly moves (and a stiff
    rim hardly strains), yet it is part of the object; the hull takes it in.
+4. *Between the jaws*: where the object's texture is too flat or faint for
+   its own motion to outline it, only the jaws' edges are phase-locked; two
+   rigid parts moving against each other bound the object, and when the
+   hull covers less than :data:`MIN_JAW_REGION_COVER` of the region between
+   them, that region is the object (:func:`between_the_jaws`).
 
 Arrays ``(rows, cols)``; lengths in px.
 """
@@ -35,7 +40,8 @@ from palpate.perception.errors import InputError
 from palpate.perception.geometry import global_phase, significant_hull, squeeze_geometry
 from palpate.perception.lockin import LockinDisplacement
 
-__all__ = ["ObjectMask", "object_mask", "mean_position_mask", "beyond_the_jaws", "fitted_pixels"]
+__all__ = ["ObjectMask", "object_mask", "mean_position_mask", "beyond_the_jaws", "between_the_jaws",
+           "fitted_pixels"]
 
 #: the axial profile of :func:`_past_the_ends`: 2 px bins, each needing this many locked pixels, and the
 #: object's end where the profile first reaches 95 % of its peak (a stiff rim still strains, at a fraction of
@@ -219,6 +225,110 @@ def beyond_the_jaws(mask: np.ndarray, rigid: np.ndarray, center: np.ndarray, axi
     return beyond
 
 
+#: :func:`between_the_jaws`: the object's own motion outlines it only where its texture carries that motion above
+#: the noise; a flat or faint texture at a small deflection leaves just the jaws' edges phase-locked (their
+#: contrast against the object and the table is the strongest in the scene), and the hull of the few non-rigid
+#: pixels left is a sliver.  The two jaws still say where the object is: between their inner edges, across
+#: the width they share.  When the hull covers less than this share of that region it is replaced by it (a
+#: well-outlined object covers all of it but the jaws' overhang: about 0.87 for photo_squeeze's jaws, 15 % of
+#: the half width wider on each side; on bench/bench_accuracy.py --set tune --quick only cells 69, 107 and
+#: 138 changed, their IoU from 0.00 / 0.00 / 0.48 to 0.85 / 0.86 / 0.86)
+MIN_JAW_REGION_COVER = 0.5
+
+#: two rigid groups are jaws when their extents along the motion do not overlap: each group's pixels up to
+#: this percentile (from the other's side) lie beyond the other's
+JAW_SEPARATION_PERCENTILE = 10.0
+
+#: a profile bin along a holds a jaw's edge when it has at least this share of the fullest bin's rigid pixels
+#: (an edge across the whole jaw fills its bins; rigid bits inside the object, e.g. an oblique line of its
+#: texture or its stiff rim, fill a bin only partly: tune cell 230 had its inner edges found mid-block)
+JAW_BIN_SHARE = 0.5
+
+
+def _edge_across(along: np.ndarray, inner_side: float) -> float:
+    """The inner edge of a jaw from its rigid pixels' positions along a, px: the innermost full profile bin.
+
+    A jaw's edges run straight across a, so the :data:`PROFILE_BIN_PX` bins
+    of ``along`` that hold them are full; rigid pixels carried along inside
+    the object (its stiff rim, an oblique line of its texture) fill a bin
+    only partly.  ``inner_side`` is +1 when the object lies at larger
+    ``along``, -1 at smaller.
+    """
+    s = inner_side * along
+    bins = np.floor((s - s.min()) / PROFILE_BIN_PX).astype(int)
+    counts = np.bincount(bins)
+    full = np.flatnonzero(counts >= JAW_BIN_SHARE * counts.max())
+    return inner_side * (float(s.min()) + (int(full[-1]) + 1) * PROFILE_BIN_PX)
+
+
+def between_the_jaws(rigid: np.ndarray, inphase: np.ndarray, structure: np.ndarray) -> np.ndarray | None:
+    """The region between two rigid parts that move against each other (the jaws), (rows, cols) bool; or None.
+
+    The rigid pixels are split by the sign of their in-phase displacement
+    along its principal direction ``a`` (the jaws move in antiphase; a still
+    or rigidly carried part moves with one of them).  Each pixel's
+    displacement ``u`` counts as ``S u / sqrt(tr S)`` (``S``: the structure
+    tensor): along a straight edge only the component across it is measured
+    (the aperture problem), and the solve's value along it is noise.  The
+    two groups are jaws when each holds at least :data:`MIN_PART_PX` pixels and they lie apart
+    along ``a`` (:data:`JAW_SEPARATION_PERCENTILE`).  The region runs from one
+    group's inner edge to the other's (its innermost full profile bin, see
+    :data:`JAW_BIN_SHARE`) and across ``a`` over the range both groups
+    share (their 1st to 99th percentiles), each group's pixels taken on its
+    own side of the midpoint between the groups' medians.
+
+    Parameters
+    ----------
+    rigid : ndarray, shape (rows, cols), bool
+        The phase-locked pixels found rigid.
+    inphase : ndarray, shape (rows, cols, 2)
+        The first harmonic's in-phase displacement (x, y), px.
+    structure : ndarray, shape (rows, cols, 2, 2)
+        The structure tensor of the mean image the displacement was solved with, grey^2/px^2.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols), bool, or None
+        None when the rigid pixels are not two such groups.
+    """
+    y, x = np.nonzero(rigid)
+    if y.size < 2 * MIN_PART_PX:
+        return None
+    tensor = structure[y, x].astype(np.float64)
+    measured = np.einsum("mij,mj->mi", tensor, inphase[y, x].astype(np.float64))
+    measured /= np.sqrt(np.maximum(tensor[:, 0, 0] + tensor[:, 1, 1], 1e-12))[:, None]
+    _, vectors = np.linalg.eigh(measured.T @ measured)
+    axis = vectors[:, -1]  # the direction the rigid parts move in
+    normal = np.array([-axis[1], axis[0]])
+    motion = measured @ axis
+    along = x * axis[0] + y * axis[1]
+    across = x * normal[0] + y * normal[1]
+    groups = [motion > 0, motion < 0]
+    if min(int(np.count_nonzero(g)) for g in groups) < MIN_PART_PX:
+        return None
+    low, high = sorted(groups, key=lambda g: float(np.median(along[g])))
+    apart = (np.percentile(along[low], 100.0 - JAW_SEPARATION_PERCENTILE)
+             < np.percentile(along[high], JAW_SEPARATION_PERCENTILE))
+    if not apart:
+        return None
+    # each jaw's inner edge from its own half (a few pixels carried with one jaw can lie near the other)
+    middle = 0.5 * (float(np.median(along[low])) + float(np.median(along[high])))
+    low, high = low & (along < middle), high & (along > middle)
+    low_inner = _edge_across(along[low], inner_side=1.0)
+    high_inner = _edge_across(along[high], inner_side=-1.0)
+    if high_inner <= low_inner:
+        return None
+    left = max(float(np.percentile(across[g], 1.0)) for g in (low, high))
+    right = min(float(np.percentile(across[g], 99.0)) for g in (low, high))
+    if right - left < 2 * EDGE_MARGIN_PX:
+        return None
+    rows, cols = rigid.shape
+    gy, gx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    s = gx * axis[0] + gy * axis[1]
+    t = gx * normal[0] + gy * normal[1]
+    return (s > low_inner) & (s < high_inner) & (t >= left) & (t <= right)
+
+
 #: :func:`fitted_pixels`: a model of the displacement is fitted on the pixels whose own brightness is modulated
 #: when they are at least this share of the object (a textured object); a faint or sparsely textured one keeps
 #: all its pixels
@@ -390,6 +500,10 @@ def object_mask(
     mask = significant_hull(body, power, keep_fraction, MIN_PART_PX) if np.any(body) else empty
     if frame is not None:  # the hull may reach across a jaw (a locked part along its inner edge)
         mask &= ~beyond_the_jaws(mask, rigid, *frame)
+    jaws_region = between_the_jaws(rigid, inphase, lockin.structure)
+    if jaws_region is not None and (np.count_nonzero(mask & jaws_region)
+                                    < MIN_JAW_REGION_COVER * np.count_nonzero(jaws_region)):
+        mask = jaws_region  # the object's motion is too weak to outline it; the jaws bound it
     if exclude is not None:
         mask &= ~np.asarray(exclude, bool)
     return ObjectMask(mask, snr, locked, rigid, modulated)

@@ -74,6 +74,7 @@ from palpate.perception.lockin import (
     LockinDisplacement,
     harmonic_images,
     lockin_displacement,
+    median_first_axis,
 )
 from palpate.perception.matched_filter import FilteredVideo, FilterSettings, filtered_video, gain_separated_filter
 from palpate.perception.object_mask import fitted_pixels, mean_position_mask, object_mask
@@ -1350,7 +1351,7 @@ def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> 
     images = harmonic_images(prepared, period, k)
     harmonic = 0.5 * (np.abs(images.coefficients) ** 2).sum(axis=0)  # mean square of the periodic part
     if images.noise.shape[0]:
-        per_frequency = _median_of_planes(np.abs(images.noise) ** 2) / math.log(2.0)  # median of an exponential
+        per_frequency = median_first_axis(np.abs(images.noise) ** 2) / math.log(2.0)  # median of an exponential
     else:
         per_frequency = np.zeros(harmonic.shape, np.float32)
     # |C|^2 of white noise is 4 var / n: quantization is the least noise there is (a noise-free still pixel)
@@ -1361,48 +1362,6 @@ def _detect(prepared: np.ndarray, period: float, settings: AnalysisSettings) -> 
                                       min_fraction=settings.roi_min_fraction)
     return _Detection(harmonic.astype(np.float32), floor.astype(np.float32), residual.astype(np.float32),
                       dof_ratio, region)
-
-
-def _median_of_planes(planes: np.ndarray) -> np.ndarray:
-    """The median over axis 0 of a few planes ``(m, rows, cols)``, the same numbers as ``np.median(axis=0)``.
-
-    An odd-even merge sorting network of elementwise minima and maxima over
-    the m planes (16 comparators for m = 7, 42 for m = 12): for the few noise
-    frequencies of a clip, a tenth of the time of ``np.median``'s partition
-    along a strided axis (640x480: 5 ms against 49 ms for m = 7).
-    """
-    m = planes.shape[0]
-    rows = [np.array(plane) for plane in planes]
-    spare = np.empty_like(rows[0])
-    for a, b in _sorting_network(m):
-        np.minimum(rows[a], rows[b], out=spare)
-        np.maximum(rows[a], rows[b], out=rows[b])
-        rows[a], spare = spare, rows[a]
-    if m % 2:
-        return rows[m // 2]
-    return (rows[m // 2 - 1] + rows[m // 2]) * rows[0].dtype.type(0.5)
-
-
-def _sorting_network(m: int) -> list[tuple[int, int]]:
-    """Comparators ``(i, j)``, i < j, of Batcher's odd-even merge sort of m items (padded to a power of two).
-
-    The padding items count as +inf, so comparators that touch them change nothing and are left out.
-    """
-    n = 1
-    while n < m:
-        n *= 2
-    pairs = []
-    p = 1
-    while p < n:
-        k = p
-        while k >= 1:
-            for j in range(k % p, n - k, 2 * k):
-                for i in range(min(k, n - j - k)):
-                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
-                        pairs.append((i + j, i + j + k))
-            k //= 2
-        p *= 2
-    return [(i, j) for i, j in pairs if j < m]
 
 
 #: frames per block of the variance pass (one bounded float32 temporary per block)

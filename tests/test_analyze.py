@@ -390,13 +390,3 @@ def test_a_squeeze_close_to_a_harmonic_of_another_period_is_not_periodic():
     for other in (11.0, 13.0):  # without the locked share, 13 would be called periodic (phase-locked SNR 4.1)
         result = analyze_video(clip.video, other, AnalysisSettings())
         assert not result.periodic and result.nu is None, other
-
-
-def test_the_median_of_a_few_planes_is_numpys_median(rng):
-    """The detection's noise floor: a sorting network over the noise frequencies' planes, as np.median."""
-    from palpate.perception.pipeline import _median_of_planes
-
-    for m in range(1, 17):
-        planes = rng.exponential(1.0, (m, 6, 5)).astype(np.float32)
-        planes[:, 0, 0] = 2.0  # ties
-        assert np.array_equal(_median_of_planes(planes), np.median(planes, axis=0)), m

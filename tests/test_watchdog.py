@@ -97,7 +97,9 @@ def test_keepalive_feeds_the_watchdog_while_the_loop_pauses() -> None:
 def test_expiry_while_the_driver_lives_is_a_named_fault_and_recovered() -> None:
     servo = EmulatedServo(1, 1020, values={"Present Position": 2900}, motor=SLOW)
     with DynamixelEmulator([servo]) as emu:
-        gripper = DynamixelGripper(xm_config(emu.port, bus_watchdog_s=0.1, watchdog_keepalive=False),
+        # 0.3 s: the emulator is a thread of this process, so a host starved for longer than the watchdog (a
+        # loaded test machine) lets it expire between two of the driver's packets; 0.1 s failed once so
+        gripper = DynamixelGripper(xm_config(emu.port, bus_watchdog_s=0.3, watchdog_keepalive=False),
                                    MonotonicClock())
         gripper.connect()
         gripper.enable()
@@ -119,7 +121,7 @@ def test_expiry_while_the_driver_lives_is_a_named_fault_and_recovered() -> None:
             assert gripper.lifecycle is Lifecycle.CONNECTED
             assert servo.get("Bus Watchdog") == 0 and servo.reboot_count == 0 and not servo.torque_on
             gripper.enable()
-            assert servo.get("Bus Watchdog") == 5
+            assert servo.get("Bus Watchdog") == 15  # 0.3 s in 20 ms units
             target = gripper.read_state().opening_mm - 1.0
             gripper.command_opening(target)
             gripper.read_state()  # a sync write has no status packet: the next exchange shows it was applied

@@ -23,14 +23,13 @@ work images for the confidence (see :class:`_ConfidenceWork`).
 
 from __future__ import annotations
 
-import math
 import threading
 
 import cv2
 import numpy as np
 
 from palpate.perception.errors import InputError
-from palpate.perception.flow_lk import pixel_grid
+from palpate.perception.flow_lk import pixel_grid, structure_tensor_min_eigenvalue
 
 __all__ = ["dis_pair", "farneback_pair", "warp_confidence"]
 
@@ -96,25 +95,18 @@ def _pair_uint8(
     return a, b, to_uint8(a), to_uint8(b)
 
 
-#: the structure tensor's Gaussian window is cut at this many std, and its gradients are Scharr's scaled to
-#: grey/px: both as :func:`palpate.perception.flow_lk.structure_tensor_min_eigenvalue`, whose numbers it gives
-_WINDOW_HALF_WIDTH = 3.0
-_SCHARR_SCALE = 1.0 / 32.0
-
-
 class _ConfidenceWork:
-    """One thread's images for :func:`warp_confidence` on (rows, cols) frames, allocated once.
+    """One thread's images for :func:`warp_confidence`'s warp and residual on (rows, cols) frames, allocated once.
 
-    A fresh image for every step (a dozen per pair) is memory that glibc
-    gives back to the kernel and the next pair faults in again: measured
-    2.1 ms of system time in the 4.2 ms of a 397x324 pair's confidence.
+    A fresh image for every step of every pair is memory that glibc (outside
+    the ``palpate`` command's kept heap) gives back to the kernel and the
+    next pair faults in again.
     """
 
     def __init__(self, rows: int, cols: int) -> None:
         self.shape = (rows, cols)
         self.coords = np.empty((rows, cols, 2), np.float32)
-        (self.warped, self.residual, self.ix, self.iy, self.xx, self.xy, self.yy,
-         self.sxx, self.sxy, self.syy) = (np.empty((rows, cols), np.float32) for _ in range(10))
+        self.warped, self.residual = np.empty((rows, cols), np.float32), np.empty((rows, cols), np.float32)
 
 
 def _confidence_work(shape: tuple[int, int]) -> _ConfidenceWork:
@@ -123,30 +115,6 @@ def _confidence_work(shape: tuple[int, int]) -> _ConfidenceWork:
     if work is None or work.shape != shape:
         work = _LOCAL.confidence = _ConfidenceWork(*shape)
     return work
-
-
-def _min_eigenvalue(image: np.ndarray, sigma: float, work: _ConfidenceWork) -> np.ndarray:
-    """Smaller eigenvalue of the Gaussian-weighted structure tensor of ``image``, (grey/px)^2, in ``work.xx``."""
-    size = 2 * math.ceil(_WINDOW_HALF_WIDTH * sigma) + 1
-    cv2.Scharr(image, cv2.CV_32F, 1, 0, dst=work.ix, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
-    cv2.Scharr(image, cv2.CV_32F, 0, 1, dst=work.iy, scale=_SCHARR_SCALE, borderType=cv2.BORDER_REPLICATE)
-    np.multiply(work.ix, work.ix, out=work.xx)
-    np.multiply(work.ix, work.iy, out=work.xy)
-    np.multiply(work.iy, work.iy, out=work.yy)
-    for product, smoothed in ((work.xx, work.sxx), (work.xy, work.sxy), (work.yy, work.syy)):
-        cv2.GaussianBlur(product, (size, size), sigma, dst=smoothed, borderType=cv2.BORDER_REPLICATE)
-    # (Sxx + Syy) / 2 - sqrt(((Sxx - Syy) / 2)^2 + Sxy^2), on the products' images (no longer needed)
-    half_trace, radius, cross = work.xx, work.yy, work.xy
-    np.add(work.sxx, work.syy, out=half_trace)
-    half_trace *= 0.5
-    np.subtract(work.sxx, work.syy, out=radius)
-    radius *= 0.5
-    np.square(radius, out=radius)
-    np.multiply(work.sxy, work.sxy, out=cross)
-    radius += cross
-    np.sqrt(radius, out=radius)
-    half_trace -= radius
-    return np.maximum(half_trace, 0.0, out=half_trace)
 
 
 def warp_confidence(
@@ -165,7 +133,7 @@ def warp_confidence(
     prev, nxt : ndarray, shape (rows, cols), float32
     flow : ndarray, shape (rows, cols, 2), float32
     sigma : float
-        Gaussian window, px (its kernel cut at 3 std for the structure tensor).
+        Gaussian window, px.
     residual_scale : float
         Residual (grey levels) at which the confidence halves.
     min_eigenvalue : float
@@ -182,7 +150,7 @@ def warp_confidence(
     cv2.absdiff(work.warped, prev, dst=work.warped)
     cv2.GaussianBlur(work.warped, (0, 0), sigma, dst=work.residual)
     work.residual *= np.float32(1.0 / residual_scale)
-    eig = _min_eigenvalue(prev, sigma, work)
+    eig = structure_tensor_min_eigenvalue(prev, sigma)
     np.multiply(work.residual, work.residual, out=work.residual)
     work.residual += 1.0
     conf = np.divide(eig, work.residual)

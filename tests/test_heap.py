@@ -4,12 +4,9 @@ next stage or window; a user's malloc settings are left alone."""
 from __future__ import annotations
 
 import os
-import platform
-import resource
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from palpate import heap
@@ -24,14 +21,26 @@ BLOCK_BYTES = 40 * 2**20
 FEWEST_FRESH_FAULTS = BLOCK_BYTES // (2 * 2**20) // 2
 
 
-def _faults_of_a_fresh_block() -> int:
-    """Minor page faults of allocating, filling and freeing one large block, after one such block was freed."""
-    np.ones(BLOCK_BYTES, np.uint8)  # allocated, touched, freed
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    block = np.empty(BLOCK_BYTES, np.uint8)
-    block.fill(1)
-    del block
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+#: the minor page faults of allocating, filling and freeing one large block after one such block was freed, in a
+#: fresh interpreter: glibc's malloc settings are per process, and a test worker's may have been changed by
+#: whatever it ran before (the dynamic mmap threshold, a kept heap)
+FAULTS_SCRIPT = (
+    "import platform, resource\n"
+    "import numpy as np\n"
+    "from palpate.heap import keep_freed_memory, kept_heap\n"
+    f"n = {BLOCK_BYTES}\n"
+    "def faults():\n"
+    "    np.ones(n, np.uint8)\n"
+    "    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+    "    block = np.empty(n, np.uint8); block.fill(1); del block\n"
+    "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before\n"
+)
+
+
+def _in_a_fresh_process(steps: str) -> list[str]:
+    """The words ``steps`` prints, run after :data:`FAULTS_SCRIPT` in a new interpreter (this environment's)."""
+    run = subprocess.run([sys.executable, "-c", FAULTS_SCRIPT + steps], capture_output=True, text=True, check=True)
+    return run.stdout.split()
 
 
 def _without_user_malloc_variables(monkeypatch) -> None:
@@ -41,13 +50,18 @@ def _without_user_malloc_variables(monkeypatch) -> None:
 
 def test_a_kept_heap_hands_the_freed_block_back_without_page_faults(monkeypatch):
     _without_user_malloc_variables(monkeypatch)
-    assert _faults_of_a_fresh_block() >= FEWEST_FRESH_FAULTS  # glibc's default: unmapped, then faulted in again
-    with kept_heap() as kept:
-        if not kept:  # another C library: nothing to keep, nothing changed
-            assert platform.libc_ver()[0] != "glibc"
-            return
-        assert _faults_of_a_fresh_block() <= 2
-    assert _faults_of_a_fresh_block() >= FEWEST_FRESH_FAULTS  # and glibc's defaults are back after it
+    out = _in_a_fresh_process(
+        "default = faults()\n"
+        "with kept_heap() as kept:\n"
+        "    inside = faults()\n"
+        "print(kept, default, inside, faults(), platform.libc_ver()[0])\n")
+    kept, default, inside, after, libc = out[0] == "True", int(out[1]), int(out[2]), int(out[3]), out[4]
+    assert default >= FEWEST_FRESH_FAULTS  # glibc's default: unmapped, then faulted in again
+    if not kept:  # another C library: nothing to keep, nothing changed
+        assert libc != "glibc"
+        return
+    assert inside <= 2
+    assert after >= FEWEST_FRESH_FAULTS  # and glibc's defaults are back after it
 
 
 def test_a_user_who_tunes_malloc_keeps_his_settings(monkeypatch):
@@ -68,21 +82,10 @@ def test_workers_inherit_the_heap_variables_while_the_pool_lives(monkeypatch):
 
 def test_freed_memory_stays_in_a_process_for_the_rest_of_it(monkeypatch):
     _without_user_malloc_variables(monkeypatch)
-    script = (
-        "import platform, resource, sys\n"
-        "import numpy as np\n"
-        "from palpate.heap import keep_freed_memory\n"
-        f"n = {BLOCK_BYTES}\n"
-        "def faults():\n"
-        "    np.ones(n, np.uint8)\n"
-        "    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
-        "    block = np.empty(n, np.uint8); block.fill(1); del block\n"
-        "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before\n"
+    out = _in_a_fresh_process(
         "default = faults()\n"
         "kept = keep_freed_memory()\n"
-        "print(kept, default, faults(), faults(), platform.libc_ver()[0])\n"
-    )
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.split()
+        "print(kept, default, faults(), faults(), platform.libc_ver()[0])\n")
     kept, default, after, later, libc = out[0] == "True", int(out[1]), int(out[2]), int(out[3]), out[4]
     assert default >= FEWEST_FRESH_FAULTS
     if not kept:
